@@ -1,0 +1,452 @@
+"""The ``python -m lpvff`` command line (see the command-line contract).
+
+Sub-commands: ``benchmark``, ``identify``, ``diagnose``. On success each exits
+0; on bad input it prints one line ``lpvff <command>: error: <message>`` to
+stderr and exits 2, writing no file. Output files are staged as temporary
+files next to their destination and renamed into place only once every
+computation has succeeded.
+"""
+
+from __future__ import annotations
+
+import argparse
+import io
+import json
+import math
+import os
+import sys
+import tempfile
+from collections.abc import Callable, Mapping, Sequence
+
+import numpy as np
+
+from lpvff import __version__
+from lpvff.errors import DataError, LpvffError
+
+EXIT_OK = 0
+EXIT_ERROR = 2
+
+__all__ = ["main", "build_parser", "to_jsonable", "EXIT_OK", "EXIT_ERROR"]
+
+
+# --------------------------------------------------------------------------
+# argument parsing
+# --------------------------------------------------------------------------
+
+
+class _Parser(argparse.ArgumentParser):
+    """An ArgumentParser whose usage errors are a single stderr line."""
+
+    def error(self, message):  # noqa: D102 - argparse hook
+        message = " ".join(str(message).split())
+        self.exit(EXIT_ERROR, f"{self.prog}: error: {message} (see '{self.prog} --help')\n")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = _Parser(
+        prog="lpvff",
+        description="Kernel-based identification of LPV feedforward for motion systems "
+        "(van Haren, Blanken & Oomen, IFAC 2023).",
+    )
+    parser.add_argument("--version", action="version", version=f"lpvff {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="{benchmark,identify,diagnose}", required=True)
+
+    p = sub.add_parser(
+        "benchmark",
+        help="run the paper's Section 5 example and print the RMS table",
+        description="Simulate the paper's Section 5 example, identify, apply LTI / static LPV / "
+        "dynamic LPV feedforward in closed loop and print the tracking-error RMS table.",
+    )
+    p.add_argument("--json", metavar="FILE", help="write the results as JSON to FILE")
+    p.set_defaults(func=cmd_benchmark)
+
+    p = sub.add_parser(
+        "identify",
+        help="identify dynamic-LPV feedforward from closed-loop data",
+        description="Identify the dynamic-LPV feedforward parameters theta_velocity, "
+        "theta_acceleration and theta_snap(rho) from a closed-loop record DATA "
+        "(.csv or .npz with columns t, r, rho, u, y).",
+    )
+    p.add_argument("data", metavar="DATA", help="measured record (.csv or .npz)")
+    p.add_argument(
+        "--solver", choices=("exact", "scalable"), default="scalable",
+        help="'exact' (dense, small records) or 'scalable' (default; long and noisy records)",
+    )
+    p.add_argument("--json", metavar="FILE", help="write the identified model as JSON to FILE")
+    p.set_defaults(func=cmd_identify)
+
+    p = sub.add_parser(
+        "diagnose",
+        help="find and add the effects the baseline model lacks",
+        description="Identify the baseline model, find what in the residual it lacks "
+        "(coulomb_friction, force_offset, cogging, delay, ...), add it and repeat while "
+        "the evidence supports another effect.",
+    )
+    p.add_argument("data", metavar="DATA", help="measured record (.csv or .npz)")
+    p.add_argument("--validation", metavar="VAL", help="validation record, same columns as DATA")
+    p.add_argument(
+        "--reference", metavar="REF",
+        help="reference (columns t, r, rho) for --feedforward; default: DATA's own reference",
+    )
+    p.add_argument("--json", metavar="FILE", help="write the diagnosis as JSON to FILE")
+    p.add_argument(
+        "--feedforward", metavar="FILE",
+        help="write a CSV with columns t,u_ff_before,u_ff_after for the reference",
+    )
+    p.add_argument("--plot", metavar="FILE.png", help="write a figure of the diagnosis")
+    p.set_defaults(func=cmd_diagnose)
+    return parser
+
+
+# --------------------------------------------------------------------------
+# JSON and staged output files
+# --------------------------------------------------------------------------
+
+
+def to_jsonable(obj, path: str = "result"):
+    """Convert ``obj`` to plain JSON types; refuse NaN/inf (LpvffError naming the key)."""
+    if obj is None or isinstance(obj, (bool, str)):
+        return obj
+    if isinstance(obj, np.bool_):
+        return bool(obj)
+    if isinstance(obj, (int, np.integer)):
+        return int(obj)
+    if isinstance(obj, (float, np.floating)):
+        value = float(obj)
+        if not math.isfinite(value):
+            raise LpvffError(f"the result has a non-finite value ({value}) at {path}; nothing written")
+        return value
+    if isinstance(obj, np.ndarray):
+        if obj.dtype.kind in "biuf":
+            if obj.dtype.kind == "f" and not np.all(np.isfinite(obj)):
+                bad = np.argwhere(~np.isfinite(obj))[0]
+                idx = "".join(f"[{int(i)}]" for i in bad)
+                raise LpvffError(
+                    f"the result has a non-finite value ({obj[tuple(bad)]}) at {path}{idx}; nothing written"
+                )
+            return obj.tolist()
+        return [to_jsonable(v, f"{path}[{i}]") for i, v in enumerate(obj.tolist())]
+    if isinstance(obj, Mapping):
+        return {str(k): to_jsonable(v, f"{path}.{k}") for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [to_jsonable(v, f"{path}[{i}]") for i, v in enumerate(obj)]
+    if hasattr(obj, "to_dict") and callable(obj.to_dict):
+        return to_jsonable(obj.to_dict(), path)
+    if isinstance(obj, os.PathLike):
+        return os.fspath(obj)
+    raise LpvffError(f"the result has a value of unsupported type {type(obj).__name__} at {path}")
+
+
+def _json_text(obj) -> str:
+    return json.dumps(to_jsonable(obj), indent=2, allow_nan=False) + "\n"
+
+
+class _Outputs:
+    """Output files: checked up front, staged as temp files, renamed at the end."""
+
+    def __init__(self, inputs: Sequence[str] = ()):
+        self._inputs = {os.path.realpath(p) for p in inputs if p}
+        self._final: dict[str, str] = {}      # flag -> final path
+        self._staged: list[tuple[str, str]] = []  # (temp path, final path)
+
+    def declare(self, flag: str, path: str | None) -> str | None:
+        """Check an output path before any computation."""
+        if path is None:
+            return None
+        from lpvff.dataio import check_output_path
+
+        spath = check_output_path(path, f"{flag} file")
+        real = os.path.realpath(spath)
+        if real in self._inputs:
+            raise DataError(f"{flag} {spath}: refusing to overwrite an input file")
+        for other_flag, other in self._final.items():
+            if os.path.realpath(other) == real:
+                raise DataError(f"{flag} and {other_flag} name the same file {spath}")
+        self._final[flag] = spath
+        return spath
+
+    def _temp(self, final: str) -> str:
+        parent = os.path.dirname(final) or "."
+        base = os.path.basename(final)
+        ext = os.path.splitext(base)[1]
+        fd, tmp = tempfile.mkstemp(prefix=f".{base}.", suffix=f".tmp{ext}", dir=parent)
+        os.close(fd)
+        self._staged.append((tmp, final))
+        return tmp
+
+    def stage_text(self, final: str, text: str) -> None:
+        tmp = self._temp(final)
+        with open(tmp, "w", encoding="utf-8", newline="\n") as f:
+            f.write(text)
+
+    def stage_with(self, final: str, write: Callable[[str], object]) -> None:
+        """Stage a file written by ``write(temp_path)`` (e.g. a matplotlib figure)."""
+        tmp = self._temp(final)
+        write(tmp)
+        if not os.path.exists(tmp) or os.path.getsize(tmp) == 0:
+            raise LpvffError(f"nothing was written for {final}")
+
+    def commit(self) -> None:
+        for tmp, final in self._staged:
+            os.replace(tmp, final)
+        self._staged = []
+
+    def discard(self) -> None:
+        for tmp, _ in self._staged:
+            try:
+                os.unlink(tmp)
+            except OSError:
+                pass
+        self._staged = []
+
+
+# --------------------------------------------------------------------------
+# formatting helpers
+# --------------------------------------------------------------------------
+
+
+def _num(value, fmt: str = ".3g") -> str:
+    try:
+        return format(float(value), fmt)
+    except (TypeError, ValueError):
+        return "n/a"
+
+
+def _table(header: Sequence[str], rows: Sequence[Sequence[str]]) -> str:
+    widths = [max(len(str(h)), *(len(str(r[k])) for r in rows)) if rows else len(str(h))
+              for k, h in enumerate(header)]
+    lines = ["  ".join(str(h).ljust(w) for h, w in zip(header, widths)).rstrip()]
+    lines.append("  ".join("-" * w for w in widths))
+    for r in rows:
+        lines.append("  ".join(str(c).ljust(w) for c, w in zip(r, widths)).rstrip())
+    return "\n".join(lines)
+
+
+def _range(values) -> str:
+    try:
+        arr = np.asarray(values, dtype=float).ravel()
+    except (TypeError, ValueError):
+        return "n/a"
+    if arr.size == 0:
+        return "n/a"
+    lo, hi = float(arr.min()), float(arr.max())
+    if lo == hi or abs(hi - lo) <= 1e-12 * max(abs(lo), abs(hi)):
+        return _num(lo, ".6g")
+    return f"{_num(lo, '.6g')} .. {_num(hi, '.6g')}"
+
+
+def _fmt_params(params) -> str:
+    if not isinstance(params, Mapping) or not params:
+        return ""
+    parts = []
+    for k, v in params.items():
+        if isinstance(v, (int, float, np.integer, np.floating)) and not isinstance(v, bool):
+            parts.append(f"{k}={_num(v, '.4g')}")
+        elif isinstance(v, str):
+            parts.append(f"{k}={v}")
+    return ", ".join(parts)
+
+
+# --------------------------------------------------------------------------
+# commands
+# --------------------------------------------------------------------------
+
+
+def cmd_benchmark(args) -> int:
+    outputs = _Outputs()
+    json_path = outputs.declare("--json", args.json)
+
+    from lpvff.benchmark import run_benchmark
+
+    result = _as_mapping(run_benchmark())
+    text = _json_text(result)
+    try:
+        if json_path:
+            outputs.stage_text(json_path, text)
+        outputs.commit()
+    finally:
+        outputs.discard()
+
+    rms = result.get("rms") or {}
+    paper = result.get("paper_rms") or {}
+    rows = []
+    for key in dict.fromkeys([*rms, *paper]):
+        ours, ref = rms.get(key), paper.get(key)
+        ratio = _num(float(ours) / float(ref), ".3g") if _finite(ours) and _finite(ref) and float(ref) else "n/a"
+        rows.append([key, _num(ours), _num(ref), ratio])
+    print("closed-loop tracking error (paper, Section 5)")
+    print(_table(["approach", "RMS [m]", "paper RMS [m]", "ratio"], rows))
+    print(f"theta3 max relative error: {_num(result.get('theta3_max_relative_error'))}")
+    if json_path:
+        print(f"wrote {json_path}")
+    return EXIT_OK
+
+
+def _as_mapping(result):
+    if not isinstance(result, Mapping) and callable(getattr(result, "to_dict", None)):
+        result = result.to_dict()
+    if not isinstance(result, Mapping):
+        raise LpvffError(f"internal: expected a dict result, got {type(result).__name__}")
+    return result
+
+
+def _finite(v) -> bool:
+    try:
+        return math.isfinite(float(v))
+    except (TypeError, ValueError):
+        return False
+
+
+def cmd_identify(args) -> int:
+    from lpvff.dataio import check_rho_spread, load_record
+
+    outputs = _Outputs(inputs=[args.data])
+    json_path = outputs.declare("--json", args.json)
+    record = load_record(args.data)
+    check_rho_spread(record, "identify")
+
+    from lpvff.identification import identify_record
+
+    result = _as_mapping(identify_record(record, solver=args.solver))
+    text = _json_text(result)
+    try:
+        if json_path:
+            outputs.stage_text(json_path, text)
+        outputs.commit()
+    finally:
+        outputs.discard()
+
+    theta = result.get("theta", {}) or {}
+    print(f"identified dynamic-LPV feedforward from {args.data}")
+    print(f"  samples n:                {result.get('n', record.n)}")
+    print(f"  solver:                   {result.get('solver', args.solver)}")
+    hp = _fmt_params(result.get("hyperparameters"))
+    if hp:
+        print(f"  hyperparameters:          {hp}")
+    if "log_marginal_likelihood" in result:
+        print(f"  log marginal likelihood:  {_num(result['log_marginal_likelihood'], '.6g')}")
+    print(f"  theta velocity:           {_range(theta.get('velocity', []))}")
+    print(f"  theta acceleration:       {_range(theta.get('acceleration', []))}")
+    print(f"  theta snap:               {_range(theta.get('snap', []))}"
+          f"  (rho {_range(result.get('rho', []))})")
+    if json_path:
+        print(f"wrote {json_path}")
+    return EXIT_OK
+
+
+def _feedforward_csv(t, before, after, n_expected: int) -> str:
+    cols = {}
+    for name, v in (("t", t), ("u_ff_before", before), ("u_ff_after", after)):
+        arr = np.asarray(v, dtype=float).reshape(-1) if np.ndim(v) else np.asarray([v], dtype=float)
+        if not np.all(np.isfinite(arr)):
+            i = int(np.argmax(~np.isfinite(arr)))
+            raise LpvffError(f"the feedforward '{name}' has a non-finite value at row {i}; nothing written")
+        cols[name] = arr
+    lengths = {k: a.size for k, a in cols.items()}
+    if len(set(lengths.values())) != 1 or lengths["t"] != n_expected:
+        desc = ", ".join(f"{k}: {v}" for k, v in lengths.items())
+        raise LpvffError(
+            f"the feedforward has the wrong length ({desc}; the reference has {n_expected} samples)"
+        )
+    buf = io.StringIO()
+    buf.write("t,u_ff_before,u_ff_after\n")
+    np.savetxt(buf, np.column_stack(list(cols.values())), fmt="%.17g", delimiter=",")
+    return buf.getvalue()
+
+
+def cmd_diagnose(args) -> int:
+    from lpvff.dataio import Record, check_rho_spread, load_record, load_reference
+
+    outputs = _Outputs(inputs=[args.data, args.validation, args.reference])
+    json_path = outputs.declare("--json", args.json)
+    ff_path = outputs.declare("--feedforward", args.feedforward)
+    plot_path = outputs.declare("--plot", args.plot)
+
+    record = load_record(args.data)
+    check_rho_spread(record, "diagnose")
+    validation = load_record(args.validation) if args.validation else None
+    if args.reference:
+        reference = load_reference(args.reference)
+    else:
+        reference = Record(t=record.t, r=record.r, rho=record.rho, u=None, y=None, source=record.source)
+
+    from lpvff.diagnosis import diagnose
+
+    result = diagnose(record, validation=validation)
+    summary = result.to_dict()
+    text = _json_text(summary)
+    try:
+        if ff_path:
+            t, before, after = result.feedforward(reference)
+            csv_text = _feedforward_csv(t, before, after, reference.n)
+        if json_path:
+            outputs.stage_text(json_path, text)
+        if ff_path:
+            outputs.stage_text(ff_path, csv_text)
+        if plot_path:
+            outputs.stage_with(plot_path, result.plot)
+        outputs.commit()
+    finally:
+        outputs.discard()
+
+    steps = summary.get("steps", []) or []
+    effects = summary.get("effects", []) or []
+    print(f"diagnosis of {args.data}: effect {summary.get('effect', 'n/a')!s}"
+          f" (added: {', '.join(map(str, effects)) if effects else 'none'})")
+    rows = []
+    for s in steps:
+        if not isinstance(s, Mapping):
+            continue
+        params = _fmt_params(s.get("parameters"))
+        rows.append([str(s.get("effect", "?")), _num(s.get("evidence"), ".4g"), _num(s.get("rms"), ".4g"),
+                     _num(s.get("relative_error"), ".4g"), params])
+    if rows:
+        print(_table(["effect", "evidence", "rms [N]", "relative error", "parameters"], rows))
+    print(_table(
+        ["", "rms [N]", "relative error"],
+        [["before", _num(summary.get("rms_before"), ".4g"), _num(summary.get("relative_error_before"), ".4g")],
+         ["after", _num(summary.get("rms_after"), ".4g"), _num(summary.get("relative_error_after"), ".4g")]],
+    ))
+    val = summary.get("validation")
+    if isinstance(val, Mapping):
+        print(f"validation ({args.validation}):")
+        print(_table(
+            ["", "rms [N]", "relative error"],
+            [["before", _num(val.get("rms_before"), ".4g"), _num(val.get("relative_error_before"), ".4g")],
+             ["after", _num(val.get("rms_after"), ".4g"), _num(val.get("relative_error_after"), ".4g")]],
+        ))
+    for p in (json_path, ff_path, plot_path):
+        if p:
+            print(f"wrote {p}")
+    return EXIT_OK
+
+
+# --------------------------------------------------------------------------
+# entry point
+# --------------------------------------------------------------------------
+
+
+def _one_line(exc: BaseException) -> str:
+    text = " ".join(str(exc).split())
+    return text or type(exc).__name__
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run the command line; returns the exit code (0 success, 2 error)."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    prog = f"lpvff {args.command}"
+    try:
+        return args.func(args)
+    except (LpvffError, ValueError) as exc:
+        message = _one_line(exc)
+    except MemoryError:
+        message = "out of memory (for a long record use --solver scalable)"
+    except OSError as exc:
+        reason = exc.strerror or _one_line(exc)
+        message = f"{exc.filename}: {reason}" if getattr(exc, "filename", None) else reason
+    except KeyboardInterrupt:
+        print(f"{prog}: interrupted; nothing written", file=sys.stderr)
+        return 130
+    print(f"{prog}: error: {message}", file=sys.stderr)
+    return EXIT_ERROR

@@ -1,0 +1,494 @@
+"""Tests of the command-line plumbing (lpvff.cli), with fake numerical layers.
+
+The numerical functions (run_benchmark, identify_record, diagnose) are
+replaced by fakes injected into ``sys.modules``, so these tests exercise only
+argument parsing, printing, JSON writing, exit codes, one-line errors and the
+rule that nothing is written on failure. Bad-input tests run the real
+``python -m lpvff`` in a subprocess: they fail while loading the data.
+"""
+
+import csv
+import json
+import os
+import subprocess
+import sys
+import types
+
+import numpy as np
+import pytest
+
+from lpvff.cli import main, to_jsonable
+from lpvff.dataio import Record, save_record
+from lpvff.errors import LpvffError, SolverError
+
+
+# ---------------------------------------------------------------- helpers
+
+
+def make_columns(n=300, Ts=1e-3):
+    t = np.arange(n) * Ts
+    r = 0.05 * (1 - np.cos(2 * np.pi * t / (n * Ts)))
+    return {"t": t, "r": r, "rho": r.copy(), "u": np.sin(2 * np.pi * 5 * t) + 0.2 * t,
+            "y": r + 1e-7 * np.cos(7 * t)}
+
+
+@pytest.fixture
+def data_file(tmp_path):
+    path = tmp_path / "data.csv"
+    save_record(path, make_columns())
+    return path
+
+
+def install(monkeypatch, modname, **attrs):
+    mod = types.ModuleType(modname)
+    for k, v in attrs.items():
+        setattr(mod, k, v)
+    monkeypatch.setitem(sys.modules, modname, mod)
+    return mod
+
+
+def one_error_line(err, command):
+    lines = err.strip().splitlines()
+    assert len(lines) == 1, err
+    assert lines[0].startswith(f"lpvff {command}: error: "), err
+    assert "Traceback" not in err
+    return lines[0]
+
+
+def listing(directory):
+    return sorted(p.name for p in directory.iterdir())
+
+
+BENCH = {
+    "rms": {"lti": np.float64(1.0e-7), "static_lpv": 6.1e-8, "dynamic_lpv": 1.5e-9},
+    "paper_rms": {"lti": 9.9e-8, "static_lpv": 5.9e-8, "dynamic_lpv": 1.4e-9},
+    "theta3_max_relative_error": np.float32(0.0123),
+    "settings": {"Ts": 1e-3, "N": np.int64(4000), "bounds": np.array([0.0, 0.1])},
+}
+
+
+def fake_identify_result(record, solver):
+    grid = np.linspace(record.rho.min(), record.rho.max(), 60)
+    return {
+        "rho": grid,
+        "theta": {"velocity": np.full(60, 2.5), "acceleration": np.full(60, 0.75),
+                  "snap": 1e-6 * (1 + grid)},
+        "hyperparameters": {"lengthscale": np.float64(0.02), "sigma_snap": 3e-6, "noise": 1e-9},
+        "log_marginal_likelihood": np.float64(1234.5),
+        "solver": solver,
+        "n": record.n,
+    }
+
+
+class FakeDiagnosis:
+    def __init__(self, record, validation, fail_plot=False, ff_len=None):
+        self.record, self.validation = record, validation
+        self.fail_plot, self.ff_len = fail_plot, ff_len
+        self.reference = None
+
+    def to_dict(self):
+        d = {
+            "effect": "coulomb_friction",
+            "effects": ["coulomb_friction", "force_offset"],
+            "steps": [
+                {"effect": "coulomb_friction", "evidence": np.float64(42.0),
+                 "parameters": {"Fc": 20.4}, "rms": 1.5, "relative_error": 0.05},
+                {"effect": "force_offset", "evidence": 7.0,
+                 "parameters": {"offset": -3.1}, "rms": 1.2, "relative_error": 0.04},
+            ],
+            "rms_before": 3.0, "rms_after": 1.2,
+            "relative_error_before": 0.1, "relative_error_after": 0.04,
+        }
+        if self.validation is not None:
+            d["validation"] = {"rms_before": 3.3, "rms_after": 1.4,
+                               "relative_error_before": 0.11, "relative_error_after": 0.05}
+        return d
+
+    def feedforward(self, reference):
+        self.reference = reference
+        n = reference.n if self.ff_len is None else self.ff_len
+        return reference.t[:n], np.ones(n), 2 * np.ones(n)
+
+    def plot(self, path):
+        if self.fail_plot:
+            raise ValueError("cannot draw the figure")
+        with open(path, "wb") as f:
+            f.write(b"\x89PNG fake")
+
+
+@pytest.fixture
+def fake_diagnose(monkeypatch):
+    calls = []
+
+    def diagnose(record, validation=None, **kw):
+        result = FakeDiagnosis(record, validation, **calls_options)
+        calls.append(result)
+        return result
+
+    calls_options = {}
+    install(monkeypatch, "lpvff.diagnosis", diagnose=diagnose)
+    diagnose.calls = calls
+    diagnose.options = calls_options
+    return diagnose
+
+
+# ---------------------------------------------------------------- parsing
+
+
+def test_help_exits_zero(capsys):
+    with pytest.raises(SystemExit) as info:
+        main(["--help"])
+    assert info.value.code == 0
+    out = capsys.readouterr().out
+    assert "benchmark" in out and "identify" in out and "diagnose" in out
+    for command, flags in [("identify", ["--solver", "--json", "exact", "scalable"]),
+                           ("diagnose", ["--validation", "--reference", "--json", "--feedforward", "--plot"]),
+                           ("benchmark", ["--json"])]:
+        with pytest.raises(SystemExit) as info:
+            main([command, "--help"])
+        assert info.value.code == 0
+        out = capsys.readouterr().out
+        assert all(f in out for f in flags)
+
+
+@pytest.mark.parametrize("argv", [[], ["identify"], ["identify", "x.csv", "--solver", "fast"], ["frobnicate"]])
+def test_usage_errors_exit_2_one_line(argv, capsys):
+    with pytest.raises(SystemExit) as info:
+        main(argv)
+    assert info.value.code == 2
+    err = capsys.readouterr().err
+    assert len(err.strip().splitlines()) == 1 and "error" in err
+
+
+# ---------------------------------------------------------------- benchmark
+
+
+def test_benchmark_prints_table_and_writes_json(monkeypatch, tmp_path, capsys):
+    install(monkeypatch, "lpvff.benchmark", run_benchmark=lambda: BENCH)
+    out_json = tmp_path / "bench.json"
+    assert main(["benchmark", "--json", str(out_json)]) == 0
+    out = capsys.readouterr().out
+    for word in ("approach", "RMS [m]", "paper RMS [m]", "ratio", "lti", "static_lpv", "dynamic_lpv"):
+        assert word in out
+    assert "1.01" in out  # lti ratio 1.0e-7 / 9.9e-8
+    assert "theta3" in out and "0.0123" in out
+    data = json.loads(out_json.read_text())
+    assert set(data) == {"rms", "paper_rms", "theta3_max_relative_error", "settings"}
+    assert data["rms"]["lti"] == 1.0e-7
+    assert data["settings"]["N"] == 4000 and data["settings"]["bounds"] == [0.0, 0.1]
+    assert listing(tmp_path) == ["bench.json"]
+
+
+def test_benchmark_without_json_writes_nothing(monkeypatch, tmp_path, capsys):
+    install(monkeypatch, "lpvff.benchmark", run_benchmark=lambda: BENCH)
+    monkeypatch.chdir(tmp_path)
+    assert main(["benchmark"]) == 0
+    assert listing(tmp_path) == []
+
+
+def test_benchmark_nan_refused(monkeypatch, tmp_path, capsys):
+    bad = dict(BENCH, rms={"lti": float("nan"), "static_lpv": 1.0, "dynamic_lpv": 1.0})
+    install(monkeypatch, "lpvff.benchmark", run_benchmark=lambda: bad)
+    out_json = tmp_path / "bench.json"
+    assert main(["benchmark", "--json", str(out_json)]) == 2
+    line = one_error_line(capsys.readouterr().err, "benchmark")
+    assert "rms.lti" in line
+    assert listing(tmp_path) == []
+
+
+def test_benchmark_missing_output_directory_checked_first(monkeypatch, tmp_path, capsys):
+    called = []
+    install(monkeypatch, "lpvff.benchmark", run_benchmark=lambda: called.append(1) or BENCH)
+    assert main(["benchmark", "--json", str(tmp_path / "nodir" / "b.json")]) == 2
+    line = one_error_line(capsys.readouterr().err, "benchmark")
+    assert "does not exist" in line
+    assert called == []
+
+
+# ---------------------------------------------------------------- identify
+
+
+def test_identify_passes_record_and_solver(monkeypatch, data_file, tmp_path, capsys):
+    seen = {}
+
+    def identify_record(record, solver="scalable"):
+        seen["record"], seen["solver"] = record, solver
+        return fake_identify_result(record, solver)
+
+    install(monkeypatch, "lpvff.identification", identify_record=identify_record)
+    out_json = tmp_path / "model.json"
+    assert main(["identify", str(data_file), "--solver", "exact", "--json", str(out_json)]) == 0
+    assert isinstance(seen["record"], Record) and seen["record"].n == 300
+    assert seen["solver"] == "exact"
+    out = capsys.readouterr().out
+    for word in ("300", "exact", "lengthscale", "velocity", "acceleration", "snap", "2.5", "0.75"):
+        assert word in out
+    data = json.loads(out_json.read_text())
+    assert set(data) >= {"rho", "theta", "hyperparameters", "log_marginal_likelihood", "solver", "n"}
+    assert isinstance(data["rho"], list) and len(data["rho"]) == 60
+    assert set(data["theta"]) == {"velocity", "acceleration", "snap"}
+    assert data["solver"] == "exact" and data["n"] == 300
+
+
+def test_identify_default_solver_is_scalable(monkeypatch, data_file, capsys):
+    seen = {}
+
+    def identify_record(record, solver="scalable"):
+        seen["solver"] = solver
+        return fake_identify_result(record, solver)
+
+    install(monkeypatch, "lpvff.identification", identify_record=identify_record)
+    assert main(["identify", str(data_file)]) == 0
+    assert seen["solver"] == "scalable"
+
+
+@pytest.mark.parametrize("exc", [SolverError("problem too large for the exact solver: n = 1000000"),
+                                 ValueError("matrix is not positive definite"),
+                                 np.linalg.LinAlgError("Singular matrix")])
+def test_identify_numerical_error_is_one_line_and_writes_nothing(monkeypatch, data_file, tmp_path, capsys, exc):
+    def identify_record(record, solver="scalable"):
+        raise exc
+
+    install(monkeypatch, "lpvff.identification", identify_record=identify_record)
+    out_json = tmp_path / "model.json"
+    assert main(["identify", str(data_file), "--json", str(out_json)]) == 2
+    line = one_error_line(capsys.readouterr().err, "identify")
+    assert str(exc) in line
+    assert not out_json.exists()
+    assert listing(tmp_path) == ["data.csv"]
+
+
+def test_identify_failure_keeps_existing_output(monkeypatch, data_file, tmp_path, capsys):
+    def identify_record(record, solver="scalable"):
+        res = fake_identify_result(record, solver)
+        res["theta"]["snap"][3] = np.inf
+        return res
+
+    install(monkeypatch, "lpvff.identification", identify_record=identify_record)
+    out_json = tmp_path / "model.json"
+    out_json.write_text("old")
+    assert main(["identify", str(data_file), "--json", str(out_json)]) == 2
+    line = one_error_line(capsys.readouterr().err, "identify")
+    assert "theta.snap[3]" in line
+    assert out_json.read_text() == "old"
+    assert listing(tmp_path) == ["data.csv", "model.json"]
+
+
+def test_identify_refuses_constant_rho(monkeypatch, tmp_path, capsys):
+    cols = make_columns()
+    cols["rho"][:] = 0.5
+    path = tmp_path / "flat.npz"
+    save_record(path, cols)
+    called = []
+    install(monkeypatch, "lpvff.identification", identify_record=lambda *a, **k: called.append(1))
+    assert main(["identify", str(path)]) == 2
+    assert "'rho'" in one_error_line(capsys.readouterr().err, "identify")
+    assert called == []
+
+
+def test_identify_refuses_to_overwrite_input(monkeypatch, data_file, capsys):
+    install(monkeypatch, "lpvff.identification", identify_record=fake_identify_result)
+    before = data_file.read_text()
+    assert main(["identify", str(data_file), "--json", str(data_file)]) == 2
+    one_error_line(capsys.readouterr().err, "identify")
+    assert data_file.read_text() == before
+
+
+# ---------------------------------------------------------------- diagnose
+
+
+def read_ff(path):
+    with open(path, newline="") as f:
+        rows = list(csv.reader(f))
+    assert rows[0] == ["t", "u_ff_before", "u_ff_after"]
+    return np.array(rows[1:], dtype=float)
+
+
+def test_diagnose_writes_all_outputs(fake_diagnose, data_file, tmp_path, capsys):
+    out = tmp_path / "out"
+    out.mkdir()
+    args = ["diagnose", str(data_file), "--json", str(out / "d.json"),
+            "--feedforward", str(out / "ff.csv"), "--plot", str(out / "d.png")]
+    assert main(args) == 0
+    text = capsys.readouterr().out
+    for word in ("coulomb_friction", "force_offset", "evidence", "before", "after", "42", "0.04"):
+        assert word in text
+    assert listing(out) == ["d.json", "d.png", "ff.csv"]
+    data = json.loads((out / "d.json").read_text())
+    assert data["effect"] == "coulomb_friction" and data["steps"][0]["evidence"] == 42.0
+    assert "validation" not in data
+    ff = read_ff(out / "ff.csv")
+    # default reference: DATA's own t, r, rho
+    ref = fake_diagnose.calls[0].reference
+    assert ref.u is None and ref.y is None and ref.n == 300
+    np.testing.assert_array_equal(ff[:, 0], make_columns()["t"])
+    assert np.all(ff[:, 1] == 1) and np.all(ff[:, 2] == 2)
+    assert (out / "d.png").read_bytes().startswith(b"\x89PNG")
+
+
+def test_diagnose_reference_and_validation(fake_diagnose, data_file, tmp_path, capsys):
+    cols = make_columns(n=40, Ts=2e-3)
+    ref_path = tmp_path / "ref.npz"
+    save_record(ref_path, {k: cols[k] for k in ("t", "r", "rho")})
+    val_path = tmp_path / "val.npz"
+    save_record(val_path, make_columns(n=250))
+    ff_path = tmp_path / "ff.csv"
+    json_path = tmp_path / "d.json"
+    assert main(["diagnose", str(data_file), "--validation", str(val_path), "--reference", str(ref_path),
+                 "--feedforward", str(ff_path), "--json", str(json_path)]) == 0
+    call = fake_diagnose.calls[0]
+    assert call.validation.n == 250 and call.record.n == 300
+    ff = read_ff(ff_path)
+    assert ff.shape == (40, 3)
+    np.testing.assert_allclose(ff[:, 0], cols["t"])
+    data = json.loads(json_path.read_text())
+    assert set(data["validation"]) == {"rms_before", "rms_after", "relative_error_before", "relative_error_after"}
+    assert "validation" in capsys.readouterr().out
+
+
+def test_diagnose_plot_failure_writes_nothing(fake_diagnose, data_file, tmp_path, capsys):
+    fake_diagnose.options["fail_plot"] = True
+    assert main(["diagnose", str(data_file), "--json", str(tmp_path / "d.json"),
+                 "--feedforward", str(tmp_path / "ff.csv"), "--plot", str(tmp_path / "d.png")]) == 2
+    assert "cannot draw" in one_error_line(capsys.readouterr().err, "diagnose")
+    assert listing(tmp_path) == ["data.csv"]  # no outputs, no temp files left
+
+
+def test_diagnose_feedforward_wrong_length_refused(fake_diagnose, data_file, tmp_path, capsys):
+    fake_diagnose.options["ff_len"] = 10
+    assert main(["diagnose", str(data_file), "--json", str(tmp_path / "d.json"),
+                 "--feedforward", str(tmp_path / "ff.csv")]) == 2
+    one_error_line(capsys.readouterr().err, "diagnose")
+    assert listing(tmp_path) == ["data.csv"]
+
+
+def test_diagnose_bad_validation_file_before_computing(fake_diagnose, data_file, tmp_path, capsys):
+    assert main(["diagnose", str(data_file), "--validation", str(tmp_path / "missing.csv"),
+                 "--json", str(tmp_path / "d.json")]) == 2
+    line = one_error_line(capsys.readouterr().err, "diagnose")
+    assert "missing.csv" in line and "not found" in line
+    assert fake_diagnose.calls == []
+    assert listing(tmp_path) == ["data.csv"]
+
+
+def test_diagnose_same_output_twice_refused(fake_diagnose, data_file, tmp_path, capsys):
+    same = str(tmp_path / "x.csv")
+    assert main(["diagnose", str(data_file), "--json", same, "--feedforward", same]) == 2
+    one_error_line(capsys.readouterr().err, "diagnose")
+    assert fake_diagnose.calls == []
+
+
+def test_write_error_reported_as_one_line(fake_diagnose, data_file, tmp_path, capsys, monkeypatch):
+    def broken_replace(src, dst):
+        raise PermissionError(13, "Permission denied", dst)
+
+    monkeypatch.setattr(os, "replace", broken_replace)
+    assert main(["diagnose", str(data_file), "--json", str(tmp_path / "d.json")]) == 2
+    assert "Permission denied" in one_error_line(capsys.readouterr().err, "diagnose")
+    assert listing(tmp_path) == ["data.csv"]
+
+
+# ---------------------------------------------------------------- JSON conversion
+
+
+def test_to_jsonable():
+    obj = {"a": np.arange(3), "b": (np.float32(1.5), np.bool_(True)), "c": {"d": np.int8(4)}, "e": None}
+    assert to_jsonable(obj) == {"a": [0, 1, 2], "b": [1.5, True], "c": {"d": 4}, "e": None}
+    json.dumps(to_jsonable(obj), allow_nan=False)
+    with pytest.raises(LpvffError, match=r"x\.y\[1\]\[0\]"):
+        to_jsonable({"x": {"y": np.array([[1.0, 2.0], [np.nan, 3.0]])}})
+
+
+# ---------------------------------------------------------------- bad input files, real subprocess
+
+
+def _bad_files(tmp):
+    """name -> (path, expected substring in the error line)."""
+    cols = make_columns(n=300)
+    out = {}
+
+    c = dict(cols)
+    del c["u"]
+    save_record(tmp / "nou.csv", c)
+    out["missing_column"] = (tmp / "nou.csv", "'u'")
+
+    c = {k: v.copy() for k, v in cols.items()}
+    c["y"][123] = np.nan
+    save_record(tmp / "nan.csv", c)
+    out["nan"] = (tmp / "nan.csv", "'y'")
+
+    c = {k: v.copy() for k, v in cols.items()}
+    c["t"][[40, 41]] = c["t"][[41, 40]]
+    save_record(tmp / "unsorted.npz", c)
+    out["unsorted_time"] = (tmp / "unsorted.npz", "strictly increasing")
+
+    c = {k: v.copy() for k, v in cols.items()}
+    c["t"][200:] += 0.3e-3
+    save_record(tmp / "jitter.csv", c)
+    out["nonuniform_time"] = (tmp / "jitter.csv", "uniformly sampled")
+
+    save_record(tmp / "short.csv", make_columns(n=30))
+    out["too_short"] = (tmp / "short.csv", "too short")
+
+    out["missing_file"] = (tmp / "nope.csv", "not found")
+
+    (tmp / "data.xlsx").write_bytes(b"PK\x03\x04")
+    out["bad_extension"] = (tmp / "data.xlsx", ".xlsx")
+
+    save_record(tmp / "text.csv", cols)
+    lines = (tmp / "text.csv").read_text().splitlines()
+    cells = lines[5].split(",")
+    cells[3] = "oops"
+    lines[5] = ",".join(cells)
+    (tmp / "text.csv").write_text("\n".join(lines) + "\n")
+    out["text_cell"] = (tmp / "text.csv", "'u'")
+    return out
+
+
+BAD_CASES = ["missing_column", "nan", "unsorted_time", "nonuniform_time", "too_short",
+             "missing_file", "bad_extension", "text_cell"]
+
+
+@pytest.fixture(scope="module")
+def bad_dir(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("bad")
+    return tmp, _bad_files(tmp)
+
+
+def run_cli(*args, cwd):
+    return subprocess.run([sys.executable, "-m", "lpvff", *map(str, args)], cwd=cwd,
+                          capture_output=True, text=True, timeout=60)
+
+
+@pytest.mark.parametrize("case", BAD_CASES)
+def test_identify_bad_file_subprocess(bad_dir, case):
+    tmp, cases = bad_dir
+    path, expected = cases[case]
+    out_json = tmp / f"{case}.json"
+    proc = run_cli("identify", path, "--json", out_json, cwd=tmp)
+    assert proc.returncode == 2, proc.stderr
+    line = one_error_line(proc.stderr, "identify")
+    assert expected in line
+    assert path.name in line
+    assert proc.stdout == ""
+    assert not out_json.exists()
+    assert not any(p.name.startswith(f".{case}.json") for p in tmp.iterdir())
+
+
+def test_diagnose_bad_reference_subprocess(bad_dir, tmp_path):
+    tmp, cases = bad_dir
+    good = tmp_path / "good.npz"
+    save_record(good, make_columns())
+    ff = tmp_path / "ff.csv"
+    ref, expected = cases["unsorted_time"]
+    proc = run_cli("diagnose", good, "--reference", ref, "--feedforward", ff, cwd=tmp_path)
+    assert proc.returncode == 2
+    line = one_error_line(proc.stderr, "diagnose")
+    assert expected in line and ref.name in line
+    assert listing(tmp_path) == ["good.npz"]
+
+
+def test_no_command_subprocess(tmp_path):
+    proc = run_cli(cwd=tmp_path)
+    assert proc.returncode == 2
+    assert "Traceback" not in proc.stderr
