@@ -1,0 +1,481 @@
+"""Kernel-regularised identification of theta_i(rho) (paper Section 4, eq. 11-16).
+
+The model is linear in functions of the scheduling variable,
+
+    w_n = sum_i theta_i(rho_n) phi_i[n] + e_n,      e_n ~ N(0, sigma_n^2),
+
+with regressors ``phi_i = psi_i y`` (eq. 14-15) and independent Gaussian-process
+priors ``theta_i ~ GP(0, k_i)`` (a block-diagonal kernel, eq. 17-18).  The
+regularised least-squares estimate (11) with ``gamma = sigma_n^2`` is the posterior
+mean; the marginal likelihood of ``w`` tunes the hyperparameters.
+
+Two solvers give the same posterior:
+
+``exact``
+    function space, paper eq. (16): the N x N Gram matrix
+    ``G = sum_i D_i K_i D_i + sigma_n^2 I`` (``D_i = diag(phi_i)``) is factorised by
+    Cholesky; O(N^3) time, O(N^2) memory.
+``scalable``
+    weight space: each squared-exponential theta_i is expanded in the first M
+    Laplacian eigenfunctions of an interval that contains the data's rho
+    (Solin & Sarkka, 2020), ``theta_i(rho) = sum_j a_ij phi_j(rho)`` with
+    ``a_ij ~ N(0, S(sqrt(lambda_j)))``.  One QR factorisation of the N x P feature
+    matrix (O(N P^2)) reduces every later evaluation of the marginal likelihood
+    and its gradient to P x P algebra.
+
+Constant parameters (:class:`~lpvff.kernels.ConstantKernel`) are rank one and are
+handled in weight space by both solvers, which keeps the Gram matrix of the
+exact solver well conditioned.
+
+Internally ``w`` and every regressor are scaled to unit RMS; hyperparameters
+are reported in physical units.  The noise variance is bounded below at
+``1e-12`` of ``mean(w^2)``: noise-free simulated data then behaves like data
+with a residual of one part per million, which keeps the factorisations
+well posed without costing accuracy (see the tests).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy import linalg, optimize
+
+from .errors import SolverError
+from .kernels import ConstantKernel, Kernel, SquaredExponential
+
+EXACT_MAX_N = 20000
+"""Largest record the exact solver accepts (its Gram matrix alone is 8 N^2 bytes)."""
+
+
+# ----------------------------------------------------------------------------- basis
+@dataclass(frozen=True)
+class HilbertBasis:
+    """Laplacian eigenfunctions on ``[center - half_width, center + half_width]`` (Dirichlet).
+
+    ``phi_j(x) = sin(pi j (x - center + half_width) / (2 half_width)) / sqrt(half_width)``
+    with eigenvalues ``lambda_j = (pi j / (2 half_width))^2``, j = 1..M.
+    """
+
+    center: float
+    half_width: float
+    M: int
+
+    @property
+    def frequencies(self) -> np.ndarray:
+        return np.pi * np.arange(1, self.M + 1) / (2 * self.half_width)
+
+    def __call__(self, x, derivative: int = 0) -> np.ndarray:
+        x = np.asarray(x, dtype=float)
+        om = self.frequencies
+        arg = np.outer(x - self.center + self.half_width, om)
+        inside = (np.abs(x - self.center) <= self.half_width)[:, None]
+        scale = 1 / np.sqrt(self.half_width)
+        d = derivative % 4
+        base = [np.sin, np.cos, lambda a: -np.sin(a), lambda a: -np.cos(a)][d](arg)
+        return np.where(inside, scale * om**derivative * base, 0.0)
+
+    @classmethod
+    def for_data(cls, rho, length_scale: float, *, boundary: float = 1.5, accuracy: float = 1.0,
+                 min_M: int = 8, max_M: int = 256) -> "HilbertBasis":
+        """Domain and size from the data's rho range and a length scale.
+
+        Following the accuracy study of Riutort-Mayol et al. (2023): the boundary
+        factor ``c = half_width / S`` (S = half the data range) is at least
+        ``max(boundary, 3.2 l / S)`` and ``M >= 1.75 c S / l`` (times ``accuracy``).
+        """
+        lo, hi = float(np.min(rho)), float(np.max(rho))
+        S = max((hi - lo) / 2, 1e-12)
+        c = max(boundary, 3.2 * length_scale / S)
+        M = int(np.ceil(accuracy * 1.75 * c * S / length_scale)) + 2
+        return cls(center=(lo + hi) / 2, half_width=c * S, M=int(np.clip(M, min_M, max_M)))
+
+    def adequate_for(self, rho, length_scale: float, accuracy: float = 1.0) -> bool:
+        want = HilbertBasis.for_data(rho, length_scale, accuracy=accuracy, max_M=10**6)
+        return self.half_width >= 0.999 * want.half_width and self.M >= min(want.M, 256)
+
+
+# ---------------------------------------------------------------------- the estimator
+@dataclass
+class _Block:
+    """One term's prior, in weight space (features H, prior variances s) or function space."""
+
+    name: str
+    kernel: Kernel
+    scale: float                 # RMS of the raw regressor
+    regressor: np.ndarray        # normalised regressor phi_i / scale
+    basis: HilbertBasis | None = None
+    columns: slice | None = None  # columns in the weight-space feature matrix
+
+    @property
+    def function_space(self) -> bool:
+        return self.columns is None
+
+
+@dataclass
+class KernelEstimator:
+    """Kernel-regularised estimator of ``w = sum_i theta_i(rho) phi_i + e`` (paper eq. 16).
+
+    Parameters
+    ----------
+    kernels : mapping term name -> :class:`~lpvff.kernels.Kernel` (in normalised units:
+        the prior of ``theta_i * rms(phi_i) / rms(w)``); length scales are in units of rho.
+    noise_variance : initial noise variance, normalised (fraction of ``mean(w^2)``).
+    solver : ``"exact"`` or ``"scalable"``.
+    optimize : tune hyperparameters by maximising the log marginal likelihood.
+    n_restarts : extra L-BFGS-B starts drawn log-uniformly inside the bounds.
+    accuracy : scales the number of basis functions of the scalable solver.
+    """
+
+    kernels: dict
+    noise_variance: float = 1e-4
+    noise_variance_bounds: tuple = (1e-12, 10.0)
+    solver: str = "exact"
+    optimize: bool = True
+    n_restarts: int = 2
+    random_state: int = 0
+    accuracy: float = 1.0
+    # fitted state
+    blocks: list = field(default_factory=list, init=False, repr=False)
+
+    def __post_init__(self):
+        if self.solver not in ("exact", "scalable"):
+            raise ValueError(f"solver must be 'exact' or 'scalable', got {self.solver!r}")
+        if not self.kernels:
+            raise ValueError("at least one term is needed")
+
+    # ----------------------------------------------------------------- set-up
+    def _setup(self, rho, regressors, w):
+        rho = np.asarray(rho, dtype=float)
+        w = np.asarray(w, dtype=float)
+        N = w.size
+        if set(regressors) != set(self.kernels):
+            raise ValueError(f"regressors {sorted(regressors)} do not match kernels {sorted(self.kernels)}")
+        if self.solver == "exact" and N > EXACT_MAX_N and any(
+                not isinstance(k, ConstantKernel) for k in self.kernels.values()):
+            need = 8 * N**2 * 3 / 1e9
+            raise SolverError(f"the exact solver needs O(N^2) memory (about {need:.0f} GB) and O(N^3) time "
+                              f"for N={N}; it accepts N <= {EXACT_MAX_N}: use --solver scalable")
+        self.rho_, self.N_ = rho, N
+        self.w_scale_ = float(np.sqrt(np.mean(w**2))) or 1.0
+        self.w_ = w / self.w_scale_
+        self.rho_range_ = (float(rho.min()), float(rho.max()))
+        self.blocks = []
+        for name, kernel in self.kernels.items():
+            phi = np.asarray(regressors[name], dtype=float)
+            if phi.shape != w.shape:
+                raise ValueError(f"regressor {name} has shape {phi.shape}, expected {w.shape}")
+            scale = float(np.sqrt(np.mean(phi**2)))
+            if not scale > 0:
+                raise ValueError(f"regressor {name} is identically zero: the data do not excite it")
+            self.blocks.append(_Block(name, kernel, scale, phi / scale))
+
+    def _build_features(self):
+        """Weight-space features for constant (and, scalable, SE) terms; QR when all are weights."""
+        cols, P = [], 0
+        for b in self.blocks:
+            if isinstance(b.kernel, ConstantKernel):
+                cols.append(b.regressor[:, None])
+                b.columns, b.basis = slice(P, P + 1), None
+                P += 1
+            elif self.solver == "scalable":
+                if not b.kernel.stationary:
+                    raise ValueError(f"the scalable solver needs a stationary kernel for term {b.name}")
+                ell = b.kernel.length_scale
+                b.basis = HilbertBasis.for_data(self.rho_, ell, accuracy=self.accuracy)
+                cols.append(b.regressor[:, None] * b.basis(self.rho_))
+                b.columns = slice(P, P + b.basis.M)
+                P += b.basis.M
+            else:
+                b.columns, b.basis = None, None
+        self.H_ = np.hstack(cols) if cols else np.zeros((self.N_, 0))
+        self.P_ = P
+        self.all_weights_ = all(not b.function_space for b in self.blocks)
+        if self.all_weights_:
+            Q, R = np.linalg.qr(self.H_)
+            self.R_ = R
+            self.z_ = Q.T @ self.w_
+            self.r0_ = float(np.sum((self.w_ - Q @ self.z_) ** 2))
+            del Q
+
+    # -------------------------------------------------------- hyperparameters
+    def _theta(self):
+        th = [b.kernel.theta for b in self.blocks] + [np.log([self.noise_variance])]
+        return np.concatenate(th)
+
+    def _bounds(self):
+        bd = [b.kernel.bounds for b in self.blocks] + [np.log([self.noise_variance_bounds])]
+        return np.vstack(bd)
+
+    def _unpack(self, theta):
+        kernels, i = [], 0
+        for b in self.blocks:
+            n = len(b.kernel.theta)
+            kernels.append(b.kernel.clone_with_theta(theta[i:i + n]))
+            i += n
+        return kernels, float(np.exp(theta[i]))
+
+    def _prior_weights(self, kernels, eval_gradient):
+        """Prior variances s (P,) of the weights and ds/dtheta (P, n_theta_kernels)."""
+        s = np.zeros(self.P_)
+        n_th = sum(len(k.theta) for k in kernels)
+        ds = np.zeros((self.P_, n_th))
+        i = 0
+        for b, k in zip(self.blocks, kernels):
+            n = len(k.theta)
+            if not b.function_space:
+                if b.basis is None:
+                    s[b.columns] = k.variance
+                    ds[b.columns, i] = k.variance
+                else:
+                    S, dS = k.spectral_density(b.basis.frequencies, eval_gradient=True)
+                    s[b.columns] = S
+                    ds[b.columns, i:i + n] = dS
+            i += n
+        return s, ds
+
+    # -------------------------------------------------- marginal likelihood
+    def log_marginal_likelihood(self, theta=None, eval_gradient=False):
+        """Log marginal likelihood of the normalised data (and its gradient in log hyperparameters)."""
+        theta = self._theta() if theta is None else np.asarray(theta, dtype=float)
+        if self.all_weights_:
+            return self._lml_weights(theta, eval_gradient)
+        return self._lml_exact(theta, eval_gradient)
+
+    def _lml_weights(self, theta, eval_gradient):
+        kernels, sn2 = self._unpack(theta)
+        s, ds = self._prior_weights(kernels, eval_gradient)
+        N, P = self.N_, self.P_
+        R, z = self.R_, self.z_
+        Hs = R * np.sqrt(s)[None, :]
+        # C = sn2 I + Hs Hs^T = L L^T, from a QR of [Hs^T; sqrt(sn2) I] (no squaring of the condition)
+        Lt = np.linalg.qr(np.vstack([Hs.T, np.sqrt(sn2) * np.eye(P)]), mode="r")
+        logdetC = 2 * np.sum(np.log(np.abs(np.diag(Lt))))
+        a = linalg.cho_solve((Lt, False), z)
+        fit = z @ a + self.r0_ / sn2
+        lml = -0.5 * fit - 0.5 * ((N - P) * np.log(sn2) + logdetC) - 0.5 * N * np.log(2 * np.pi)
+        if not eval_gradient:
+            return lml
+        Ha = R.T @ a                                    # H^T alpha
+        T = linalg.solve_triangular(Lt, R, trans="T")   # L^{-1} R
+        diag_HGH = np.sum(T**2, axis=0)                 # diag(H^T G^-1 H)
+        dl_ds = 0.5 * (Ha**2 - diag_HGH)
+        Ci = linalg.cho_solve((Lt, False), np.eye(P))
+        tr_Gi = (N - P) / sn2 + np.trace(Ci)
+        dl_dsn2 = 0.5 * (a @ a + self.r0_ / sn2**2 - tr_Gi)
+        grad = np.concatenate([ds.T @ dl_ds, [dl_dsn2 * sn2]])
+        return lml, grad
+
+    def _gram0(self, kernels, sn2, eval_gradient):
+        """Function-space part ``G0 = sum_f D K D + sn2 I`` and its derivatives."""
+        G0 = np.zeros((self.N_, self.N_))
+        dG = []
+        for b, k in zip(self.blocks, kernels):
+            if b.function_space:
+                D = b.regressor
+                if eval_gradient:
+                    K, dK = k(self.rho_, eval_gradient=True)
+                    dG.append((b, D, dK))
+                else:
+                    K = k(self.rho_)
+                G0 += D[:, None] * K * D[None, :]
+        G0[np.diag_indices_from(G0)] += sn2
+        return G0, dG
+
+    @staticmethod
+    def _cholesky(G):
+        jitter = 0.0
+        scale = np.mean(np.diag(G))
+        for _ in range(8):
+            try:
+                return linalg.cholesky(G + jitter * np.eye(len(G)) if jitter else G, lower=True)
+            except linalg.LinAlgError:
+                jitter = scale * 1e-12 if jitter == 0 else jitter * 100
+        raise SolverError("Gram matrix is not positive definite even with jitter")
+
+    def _exact_factors(self, theta, eval_gradient=False):
+        kernels, sn2 = self._unpack(theta)
+        s, ds = self._prior_weights(kernels, eval_gradient)
+        G0, dG = self._gram0(kernels, sn2, eval_gradient)
+        L0 = self._cholesky(G0)
+        Hs = self.H_ * np.sqrt(s)[None, :]
+        G0iHs = linalg.cho_solve((L0, True), Hs)
+        Bp = np.eye(self.P_) + Hs.T @ G0iHs
+        LB = linalg.cholesky(Bp, lower=True)
+        G0iw = linalg.cho_solve((L0, True), self.w_)
+        what = Hs.T @ G0iw
+        alpha = G0iw - G0iHs @ linalg.cho_solve((LB, True), what)
+        return dict(kernels=kernels, sn2=sn2, s=s, ds=ds, dG=dG, L0=L0, Hs=Hs, G0iHs=G0iHs,
+                    LB=LB, alpha=alpha)
+
+    def _lml_exact(self, theta, eval_gradient):
+        f = self._exact_factors(theta, eval_gradient)
+        N = self.N_
+        fit = self.w_ @ f["alpha"]
+        logdet = 2 * np.sum(np.log(np.diag(f["L0"]))) + 2 * np.sum(np.log(np.diag(f["LB"])))
+        lml = -0.5 * fit - 0.5 * logdet - 0.5 * N * np.log(2 * np.pi)
+        if not eval_gradient:
+            return lml
+        alpha = f["alpha"]
+        Gi = linalg.cho_solve((f["L0"], True), np.eye(N))
+        Gi -= f["G0iHs"] @ linalg.cho_solve((f["LB"], True), f["G0iHs"].T)
+        grad = []
+        i = 0
+        dG_iter = iter(f["dG"])
+        for b, k in zip(self.blocks, f["kernels"]):
+            n = len(k.theta)
+            if b.function_space:
+                _, D, dK = next(dG_iter)
+                Da = D * alpha
+                DGiD = D[:, None] * Gi * D[None, :]
+                for j in range(n):
+                    grad.append(0.5 * (Da @ dK[:, :, j] @ Da - np.sum(DGiD * dK[:, :, j])))
+            else:
+                H = self.H_[:, b.columns]
+                Ha = H.T @ alpha
+                HGH = np.einsum("ij,ij->j", H, Gi @ H)
+                dl_ds = 0.5 * (Ha**2 - HGH)
+                grad.extend(f["ds"][b.columns, i:i + n].T @ dl_ds)
+            i += n
+        grad.append(0.5 * (alpha @ alpha - np.trace(Gi)) * f["sn2"])
+        return lml, np.asarray(grad)
+
+    # -------------------------------------------------------------------- fit
+    def fit(self, rho, regressors: dict, w) -> "KernelEstimator":
+        """Estimate theta_i(rho) from data (and tune hyperparameters when ``optimize``)."""
+        self._setup(rho, regressors, w)
+        self._build_features()
+        theta0 = self._theta()
+        if self.optimize:
+            for _ in range(4):
+                theta0 = self._optimize(theta0)
+                self._apply(theta0)
+                if self.solver != "scalable" or self._basis_adequate():
+                    break
+                self._build_features()       # length scale moved: enlarge the basis, re-tune
+        else:
+            self._apply(theta0)
+        self._posterior()
+        return self
+
+    def _basis_adequate(self):
+        return all(b.basis is None or b.basis.adequate_for(self.rho_, b.kernel.length_scale, self.accuracy)
+                   for b in self.blocks)
+
+    def _optimize(self, theta0):
+        bounds = self._bounds()
+
+        def obj(th):
+            try:
+                lml, g = self.log_marginal_likelihood(th, eval_gradient=True)
+            except (linalg.LinAlgError, SolverError):
+                return 1e25, np.zeros_like(th)
+            if not np.isfinite(lml):
+                return 1e25, np.zeros_like(th)
+            return -lml, -g
+
+        rng = np.random.default_rng(self.random_state)
+        starts = [np.clip(theta0, bounds[:, 0], bounds[:, 1])]
+        for _ in range(self.n_restarts):
+            starts.append(rng.uniform(bounds[:, 0], bounds[:, 1]))
+        best = None
+        for th in starts:
+            res = optimize.minimize(obj, th, jac=True, method="L-BFGS-B", bounds=bounds)
+            if best is None or res.fun < best.fun:
+                best = res
+        return best.x
+
+    def _apply(self, theta):
+        kernels, sn2 = self._unpack(theta)
+        for b, k in zip(self.blocks, kernels):
+            b.kernel = k
+        self.kernels = {b.name: b.kernel for b in self.blocks}
+        self.noise_variance = sn2
+
+    def _posterior(self):
+        theta = self._theta()
+        self.log_marginal_likelihood_value_ = float(self.log_marginal_likelihood(theta))
+        kernels, sn2 = self._unpack(theta)
+        s, _ = self._prior_weights(kernels, False)
+        sq = np.sqrt(s)
+        if self.all_weights_:
+            Hs = self.R_ * sq[None, :]
+            Lt = np.linalg.qr(np.vstack([Hs, np.sqrt(sn2) * np.eye(self.P_)]), mode="r")
+            v = linalg.cho_solve((Lt, False), Hs.T @ self.z_)
+            self.weight_mean_ = sq * v
+            Bi = linalg.cho_solve((Lt, False), np.eye(self.P_))
+            self.weight_cov_ = sn2 * sq[:, None] * Bi * sq[None, :]
+            self.alpha_ = None
+        else:
+            f = self._exact_factors(theta)
+            self.factors_ = f
+            self.alpha_ = f["alpha"]
+            self.weight_mean_ = s * (self.H_.T @ self.alpha_)
+            Bi = linalg.cho_solve((f["LB"], True), np.eye(self.P_))
+            self.weight_cov_ = sq[:, None] * Bi * sq[None, :]
+        resid = self.w_ - self.predict_data()
+        self.residual_ = resid * self.w_scale_
+
+    # --------------------------------------------------------------- predict
+    def _block(self, name) -> _Block:
+        for b in self.blocks:
+            if b.name == name:
+                return b
+        raise KeyError(f"unknown term {name!r}; terms are {[b.name for b in self.blocks]}")
+
+    def predict(self, name: str, rho_star, derivative: int = 0, return_std: bool = False):
+        """Posterior mean (and standard deviation) of ``d^derivative theta_name / d rho^derivative``."""
+        b = self._block(name)
+        rho_star = np.atleast_1d(np.asarray(rho_star, dtype=float))
+        unit = self.w_scale_ / b.scale
+        if not b.function_space:
+            if b.basis is None:
+                F = np.full((rho_star.size, 1), 1.0 if derivative == 0 else 0.0)
+            else:
+                F = b.basis(rho_star, derivative)
+            m = F @ self.weight_mean_[b.columns]
+            if not return_std:
+                return m * unit
+            C = self.weight_cov_[b.columns, b.columns]
+            var = np.einsum("ij,jk,ik->i", F, C, F)
+            return m * unit, np.sqrt(np.maximum(var, 0)) * unit
+        k = b.kernel
+        Ks = k(rho_star, self.rho_, dx=derivative)            # (n*, N)
+        m = Ks @ (b.regressor * self.alpha_)
+        if not return_std:
+            return m * unit
+        f = self.factors_
+        V = (b.regressor[:, None] * Ks.T)                       # D K(rho, rho*)
+        G0iV = linalg.cho_solve((f["L0"], True), V)
+        corr = f["G0iHs"].T @ V
+        quad = np.sum(V * G0iV, axis=0) - np.sum(corr * linalg.cho_solve((f["LB"], True), corr), axis=0)
+        prior = np.array([k(np.array([x]), dx=derivative, dy=derivative)[0, 0] for x in rho_star])
+        return m * unit, np.sqrt(np.maximum(prior - quad, 0)) * unit
+
+    def predict_data(self) -> np.ndarray:
+        """Fitted normalised w at the data points."""
+        out = np.zeros(self.N_)
+        for b in self.blocks:
+            if not b.function_space:
+                out += self.H_[:, b.columns] @ self.weight_mean_[b.columns]
+            else:
+                K = b.kernel(self.rho_)
+                out += b.regressor * (K @ (b.regressor * self.alpha_))
+        return out
+
+    # ----------------------------------------------------------------- report
+    def hyperparameters(self) -> dict:
+        """Tuned hyperparameters in physical units (variances of theta_i, length scales in rho)."""
+        out = {}
+        for b in self.blocks:
+            unit = (self.w_scale_ / b.scale) ** 2
+            for h in b.kernel.hyperparameters:
+                val = h.value * unit if h.name == "variance" else h.value
+                out[f"{b.name}_{h.name}"] = float(val)
+            if b.basis is not None:
+                out[f"{b.name}_basis_functions"] = int(b.basis.M)
+        out["noise_variance"] = float(self.noise_variance * self.w_scale_**2)
+        return out
+
+    def log_marginal_likelihood_physical(self) -> float:
+        """Log marginal likelihood of the data in physical units of w."""
+        return float(self.log_marginal_likelihood_value_ - self.N_ * np.log(self.w_scale_))
