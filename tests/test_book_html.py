@@ -1,0 +1,212 @@
+"""Checks on the built book, as a reader's browser shows it.
+
+The pages under ``_build/html`` are opened in headless Chromium, which runs MathJax; the DOM
+after rendering is then inspected.  Checked, for every page listed in ``_toc.yml``:
+
+* math in the page is typeset by MathJax (``<mjx-container>`` elements, no ``<mjx-merror>``),
+  and MathJax is loaded from the book's own ``_static`` folder, not from a CDN;
+* every ``<img>`` points at an image file that exists in the build and is not empty;
+* every captioned figure carries a number ("Fig. 1", "Fig. 2.3", ...).
+
+Build the book first (``jupyter-book build . -W -n --keep-going``).  Without a build, or without
+Chromium, these tests are skipped, except when the environment variable ``CI`` is set: then
+they fail, so that CI can never pass without having looked at the pages.
+"""
+from __future__ import annotations
+
+import os
+import re
+import shutil
+import subprocess
+import tempfile
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+from urllib.parse import unquote, urlsplit
+
+import pytest
+
+bs4 = pytest.importorskip("bs4")
+yaml = pytest.importorskip("yaml")
+
+ROOT = Path(__file__).resolve().parents[1]
+HTML = ROOT / "_build" / "html"
+BUILD_HINT = "build the book first: jupyter-book build . -W -n --keep-going"
+
+CHROMIUM_FLAGS = [
+    "--headless",
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-quic",
+    "--no-first-run",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+    "--disable-dev-shm-usage",
+    "--virtual-time-budget=10000",
+]
+FIG_NUMBER = re.compile(r"^Fig\.\s+\d+(\.\d+)*\s*$")
+
+
+def _unavailable(reason: str):
+    """Fail under CI, skip elsewhere."""
+    if os.environ.get("CI"):
+        pytest.fail(f"{reason} (CI is set, so this is an error)", pytrace=False)
+    pytest.skip(reason)
+
+
+def _toc_pages() -> list[str]:
+    """Document names (e.g. 'book/intro') in the order of _toc.yml."""
+    toc = yaml.safe_load((ROOT / "_toc.yml").read_text(encoding="utf-8"))
+    names = [toc["root"]]
+
+    def walk(node):
+        if isinstance(node, dict):
+            if "file" in node:
+                names.append(node["file"])
+            for key in ("parts", "chapters", "sections"):
+                for child in node.get(key, []) or []:
+                    walk(child)
+        elif isinstance(node, list):
+            for child in node:
+                walk(child)
+
+    walk(toc)
+    return [re.sub(r"\.(md|ipynb|rst)$", "", n) for n in names]
+
+
+PAGES = _toc_pages()
+
+
+def _chromium() -> str | None:
+    """The browser binary: $LPVFF_CHROMIUM if set, else Debian's chromium or a Chrome."""
+    override = os.environ.get("LPVFF_CHROMIUM")
+    # Debian's /usr/bin/chromium is a shell wrapper; the binary behind it starts the same way
+    candidates = [override] if override else [
+        "/usr/lib/chromium/chromium", "chromium", "chromium-browser", "google-chrome", "chrome"]
+    for c in candidates:
+        found = shutil.which(c)
+        if found:
+            return found
+    return None
+
+
+def _dump_dom(browser: str, page: Path) -> str:
+    with tempfile.TemporaryDirectory(prefix="lpvff-chromium-") as profile:
+        cmd = [browser, *CHROMIUM_FLAGS, f"--user-data-dir={profile}", "--dump-dom",
+               page.as_uri()]
+        proc = subprocess.run(cmd, capture_output=True, text=True, timeout=120,
+                              stdin=subprocess.DEVNULL)
+    if proc.returncode != 0 or "<html" not in proc.stdout:
+        raise RuntimeError(f"chromium failed on {page} (exit {proc.returncode}): "
+                           f"{proc.stderr.strip().splitlines()[-3:]}")
+    return proc.stdout
+
+
+@pytest.fixture(scope="module")
+def built() -> dict[str, Path]:
+    """Map document name -> built HTML file; unavailable if the book has not been built."""
+    if not HTML.is_dir():
+        _unavailable(f"no built book at {HTML}; {BUILD_HINT}")
+    files = {name: HTML / f"{name}.html" for name in PAGES}
+    missing = [str(p.relative_to(ROOT)) for p in files.values() if not p.is_file()]
+    if missing:
+        _unavailable(f"built book lacks {', '.join(missing)}; {BUILD_HINT}")
+    return files
+
+
+@pytest.fixture(scope="module")
+def rendered(built) -> dict[str, str]:
+    """Map document name -> DOM after Chromium has run the page's scripts (MathJax)."""
+    browser = _chromium()
+    if browser is None:
+        _unavailable("headless Chromium not found (Debian: apt-get install -y chromium)")
+    with ThreadPoolExecutor(max_workers=min(4, os.cpu_count() or 1)) as pool:
+        doms = pool.map(lambda name: _dump_dom(browser, built[name]), PAGES)
+        return dict(zip(PAGES, doms))
+
+
+def _soup(text: str):
+    return bs4.BeautifulSoup(text, "html.parser")
+
+
+def _main(soup):
+    """The page's own content, without navigation side bars."""
+    return soup.find("article") or soup.find("main") or soup
+
+
+def _static(built, name) -> "bs4.BeautifulSoup":
+    return _soup(built[name].read_text(encoding="utf-8"))
+
+
+@pytest.mark.parametrize("name", PAGES)
+def test_mathjax_is_local(built, name):
+    soup = _static(built, name)
+    srcs = [s.get("src", "") for s in soup.find_all("script")]
+    mathjax = [s for s in srcs if "mathjax" in s.lower()]
+    if _main(soup).select(".math"):
+        assert mathjax, f"{name}: page has math but loads no MathJax script"
+    for src in mathjax:
+        assert not urlsplit(src).scheme, f"{name}: MathJax loaded from a remote URL: {src}"
+        local = (built[name].parent / unquote(urlsplit(src).path)).resolve()
+        assert local.is_file(), f"{name}: MathJax script {src} missing from the build"
+        assert local.is_relative_to(HTML / "_static"), f"{name}: MathJax not under _static"
+
+
+@pytest.mark.parametrize("name", PAGES)
+def test_math_is_rendered(built, rendered, name):
+    n_math = len(_main(_static(built, name)).select(".math"))
+    dom = _main(_soup(rendered[name]))
+    n_rendered = len(dom.find_all("mjx-container"))
+    if n_math == 0:
+        return  # nothing to typeset on this page
+    assert n_rendered >= n_math, (
+        f"{name}: {n_math} math elements but only {n_rendered} typeset by MathJax")
+    errors = dom.find_all("mjx-merror")
+    assert not errors, f"{name}: MathJax reported errors: {[e.get_text() for e in errors][:3]}"
+
+
+@pytest.mark.parametrize("name", PAGES)
+def test_images_exist(built, rendered, name):
+    dom = _main(_soup(rendered[name]))
+    for img in dom.find_all("img"):
+        src = img.get("src", "")
+        assert src, f"{name}: <img> without src"
+        if src.startswith("data:"):
+            continue
+        parts = urlsplit(src)
+        assert not parts.scheme or parts.scheme == "file", f"{name}: remote image {src}"
+        path = Path(unquote(parts.path)) if parts.scheme == "file" else \
+            built[name].parent / unquote(parts.path)
+        assert path.is_file(), f"{name}: image {src} not found in the build"
+        assert path.stat().st_size > 0, f"{name}: image {src} is empty"
+
+
+@pytest.mark.parametrize("name", PAGES)
+def test_figures_are_numbered(rendered, name):
+    dom = _main(_soup(rendered[name]))
+    for fig in dom.find_all("figure"):
+        caption = fig.find("figcaption")
+        if caption is None or not caption.get_text(strip=True):
+            continue
+        number = caption.select_one(".caption-number")
+        assert number is not None, f"{name}: unnumbered figure '{caption.get_text()[:60]}'"
+        assert FIG_NUMBER.match(number.get_text()), (
+            f"{name}: figure number '{number.get_text()}' is not of the form 'Fig. N'")
+        assert fig.find("img") is not None, f"{name}: captioned figure without an image"
+
+
+def test_intro_has_math_figure_and_citations(built, rendered):
+    """The front page must exercise everything above, so the checks are never vacuous."""
+    name = PAGES[0]
+    dom = _main(_soup(rendered[name]))
+    assert dom.find_all("mjx-container"), "intro: no typeset math"
+    numbers = [n.get_text(strip=True) for n in dom.select("figure .caption-number")]
+    assert numbers and numbers[0] == "Fig. 1", f"intro: first figure numbered {numbers}"
+    refs = [a.get_text(strip=True) for a in dom.select("a.reference.internal")]
+    assert "Fig. 1" in refs, "intro: no {numref} link to Fig. 1"
+    cites = [c.get_text(" ", strip=True) for c in dom.select(".bibtex-citation")]
+    cites += [a.get("title", "") for a in dom.select("a.reference.internal")]
+    assert any("van Haren" in c for c in cites), "intro: citation of the paper not rendered"
+    bib = _main(_soup(rendered[PAGES[-1]])).get_text(" ", strip=True).lower()
+    assert "kernel-based identification approach to lpv feedforward" in bib, (
+        f"{PAGES[-1]}: the bibliography does not list the reproduced paper")
