@@ -345,7 +345,17 @@ class KernelEstimator:
         self._setup(rho, regressors, w)
         self._build_features()
         theta0 = self._theta()
-        if self.optimize:
+        if self.optimize and self.solver == "exact" and not self.all_weights_:
+            # warm start: tune on the reduced-rank likelihood (cheap), then polish on the exact one
+            warm = KernelEstimator({n: k for n, k in self.kernels.items()}, self.noise_variance,
+                                   self.noise_variance_bounds, solver="scalable", optimize=True,
+                                   n_restarts=self.n_restarts, random_state=self.random_state,
+                                   accuracy=max(self.accuracy, 2.0))
+            warm.fit(rho, regressors, w)
+            self._apply(warm._theta())
+            theta0 = self._optimize(self._theta(), restarts=0)
+            self._apply(theta0)
+        elif self.optimize:
             for _ in range(4):
                 theta0 = self._optimize(theta0)
                 self._apply(theta0)
@@ -361,8 +371,9 @@ class KernelEstimator:
         return all(b.basis is None or b.basis.adequate_for(self.rho_, b.kernel.length_scale, self.accuracy)
                    for b in self.blocks)
 
-    def _optimize(self, theta0):
+    def _optimize(self, theta0, restarts=None):
         bounds = self._bounds()
+        restarts = self.n_restarts if restarts is None else restarts
 
         def obj(th):
             try:
@@ -375,7 +386,7 @@ class KernelEstimator:
 
         rng = np.random.default_rng(self.random_state)
         starts = [np.clip(theta0, bounds[:, 0], bounds[:, 1])]
-        for _ in range(self.n_restarts):
+        for _ in range(restarts):
             starts.append(rng.uniform(bounds[:, 0], bounds[:, 1]))
         best = None
         for th in starts:
@@ -408,8 +419,11 @@ class KernelEstimator:
         else:
             f = self._exact_factors(theta)
             self.factors_ = f
-            self.alpha_ = f["alpha"]
-            self.weight_mean_ = s * (self.H_.T @ self.alpha_)
+            # weights by generalised least squares in P dimensions (Woodbury), then
+            # alpha = G0^-1 (w - H m): avoids H^T alpha with alpha of size 1/sigma^2
+            self.weight_mean_ = sq * linalg.cho_solve((f["LB"], True), f["Hs"].T @ linalg.cho_solve((f["L0"], True), self.w_))
+            self.alpha_ = linalg.cho_solve((f["L0"], True), self.w_ - self.H_ @ self.weight_mean_)
+            f["alpha"] = self.alpha_
             Bi = linalg.cho_solve((f["LB"], True), np.eye(self.P_))
             self.weight_cov_ = sq[:, None] * Bi * sq[None, :]
         resid = self.w_ - self.predict_data()

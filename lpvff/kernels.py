@@ -43,7 +43,7 @@ class Hyperparameter:
         lo, hi = self.bounds
         if not (0 < lo <= hi):
             raise ValueError(f"bounds of hyperparameter {self.name} must satisfy 0 < low <= high")
-        if not (lo <= self.value <= hi):
+        if not (lo * (1 - 1e-9) <= self.value <= hi * (1 + 1e-9)):   # exp(log(x)) round-off
             raise ValueError(f"hyperparameter {self.name}={self.value:g} outside its bounds {self.bounds}")
 
 

@@ -1,0 +1,119 @@
+"""Procedure 1 of the paper: identify the dynamic-LPV feedforward from closed-loop data.
+
+In ``w = iint u dt^2`` the model of the contract (paper eq. 23a with ``y`` for ``r``):
+
+    w = theta_velocity * int(y - y0) + theta_acceleration * (y - y0) + theta_snap(rho) * d2y/dt2
+
+``y0 = y(t0)``: a record that starts at rest at a position ``y0`` has
+``w(t0) = theta_acceleration y0`` and ``w'(t0) = theta_velocity y0`` in the model,
+while the computed double integral starts at zero; measuring ``y`` and its
+integral from ``y0`` removes exactly that mismatch (for constant velocity and
+acceleration parameters).
+
+Kernels: constant (all-ones) kernels for the velocity and acceleration parameters
+and a squared-exponential kernel in rho for the snap parameter (Section 5.2),
+hyperparameters by marginal likelihood.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from . import signals
+from .estimator import KernelEstimator
+from .feedforward import ParameterFunction, paper_feedforwards
+from .kernels import ConstantKernel, SquaredExponential
+
+TERMS = ("velocity", "acceleration", "snap")
+
+
+def paper_regressors(t, y, cutoff: float | None = None) -> dict:
+    """Regressors ``psi_i y`` of eq. (23a): ``int(y - y0)``, ``y - y0`` and ``d2y/dt2``."""
+    y = np.asarray(y, dtype=float)
+    ys = signals.lowpass(t, y, cutoff)
+    dev = y - y[0]
+    return {
+        "velocity": signals.integral(t, dev),
+        "acceleration": dev,
+        "snap": signals.second_derivative(t, ys),
+    }
+
+
+def default_kernels(rho) -> dict:
+    """Constant kernels for velocity and acceleration, SE in rho for snap (normalised units)."""
+    span = float(np.ptp(rho))
+    return {
+        "velocity": ConstantKernel(1e-2, (1e-14, 1e6)),
+        "acceleration": ConstantKernel(1.0, (1e-14, 1e6)),
+        "snap": SquaredExponential(1e-6, span / 2, (1e-16, 1e4), (span / 50, 20 * span)),
+    }
+
+
+@dataclass
+class IdentifiedFeedforward:
+    """Result of :func:`identify`: the fitted estimator and the parameters it implies."""
+
+    estimator: KernelEstimator
+    rho_range: tuple
+    w: np.ndarray = field(repr=False)
+    regressors: dict = field(repr=False)
+
+    def theta(self, name: str, rho, derivative: int = 0, return_std: bool = False):
+        return self.estimator.predict(name, rho, derivative, return_std)
+
+    @property
+    def theta_velocity(self) -> float:
+        return float(self.theta("velocity", [self.rho_range[0]])[0])
+
+    @property
+    def theta_acceleration(self) -> float:
+        return float(self.theta("acceleration", [self.rho_range[0]])[0])
+
+    def snap_function(self) -> ParameterFunction:
+        """theta_snap(rho) with its derivatives from the representer theorem."""
+        est = self.estimator
+        return ParameterFunction(lambda rho, d: est.predict("snap", rho, d))
+
+    def feedforwards(self, rho_bar: float = 0.5) -> dict:
+        return paper_feedforwards(self.theta_velocity, self.theta_acceleration, self.snap_function(), rho_bar)
+
+    def grid(self, n: int = 101) -> np.ndarray:
+        return np.linspace(*self.rho_range, n)
+
+
+def identify(t, u, y, rho, *, solver: str = "scalable", w=None, cutoff: float | None = None,
+             kernels: dict | None = None, n_restarts: int = 2, random_state: int = 0) -> IdentifiedFeedforward:
+    """Identify ``theta_velocity``, ``theta_acceleration`` and ``theta_snap(rho)`` from a record.
+
+    ``w`` may be given (e.g. the simulator's exact double integral); otherwise it is
+    computed from ``u`` by :func:`lpvff.signals.double_integral`.  ``cutoff`` [Hz]
+    low-passes ``y`` before it is differentiated.
+    """
+    t = np.asarray(t, dtype=float)
+    rho = np.asarray(rho, dtype=float)
+    w = signals.double_integral(t, u) if w is None else np.asarray(w, dtype=float)
+    reg = paper_regressors(t, y, cutoff)
+    est = KernelEstimator(kernels or default_kernels(rho), solver=solver, noise_variance=1e-6,
+                          n_restarts=n_restarts, random_state=random_state)
+    est.fit(rho, reg, w)
+    return IdentifiedFeedforward(est, (float(rho.min()), float(rho.max())), w, reg)
+
+
+def identify_record(record, solver: str = "scalable") -> dict:
+    """The ``identify`` command: fit a :class:`~lpvff.dataio.Record` and return the contract's JSON."""
+    model = identify(record.t, record.u, record.y, record.rho, solver=solver)
+    rho = model.grid(101)
+    est = model.estimator
+    return {
+        "rho": rho.tolist(),
+        "theta": {
+            "velocity": np.full(rho.size, model.theta_velocity).tolist(),
+            "acceleration": np.full(rho.size, model.theta_acceleration).tolist(),
+            "snap": model.theta("snap", rho).tolist(),
+        },
+        "hyperparameters": est.hyperparameters(),
+        "log_marginal_likelihood": est.log_marginal_likelihood_physical(),
+        "solver": solver,
+        "n": int(record.n),
+    }
