@@ -81,11 +81,12 @@ class HilbertBasis:
 
         Following the accuracy study of Riutort-Mayol et al. (2023): the boundary
         factor ``c = half_width / S`` (S = half the data range) is at least
-        ``max(boundary, 3.2 l / S)`` and ``M >= 1.75 c S / l`` (times ``accuracy``).
+        ``max(boundary, 3.2 l / S)`` and ``M >= 1.75 c S / l``.  ``accuracy > 1`` widens the
+        domain by ``sqrt(accuracy)`` and multiplies M by ``accuracy`` (both error sources shrink).
         """
         lo, hi = float(np.min(rho)), float(np.max(rho))
         S = max((hi - lo) / 2, 1e-12)
-        c = max(boundary, 3.2 * length_scale / S)
+        c = max(boundary, 3.2 * length_scale / S) * np.sqrt(max(accuracy, 1.0))
         M = int(np.ceil(accuracy * 1.75 * c * S / length_scale)) + 2
         return cls(center=(lo + hi) / 2, half_width=c * S, M=int(np.clip(M, min_M, max_M)))
 
@@ -244,23 +245,24 @@ class KernelEstimator:
     def _lml_weights(self, theta, eval_gradient):
         kernels, sn2 = self._unpack(theta)
         s, ds = self._prior_weights(kernels, eval_gradient)
-        N, P = self.N_, self.P_
-        R, z = self.R_, self.z_
+        N = self.N_
+        R, z = self.R_, self.z_                 # H = Q R, R is (K, P) with K = min(N, P)
+        K = R.shape[0]
         Hs = R * np.sqrt(s)[None, :]
-        # C = sn2 I + Hs Hs^T = L L^T, from a QR of [Hs^T; sqrt(sn2) I] (no squaring of the condition)
-        Lt = np.linalg.qr(np.vstack([Hs.T, np.sqrt(sn2) * np.eye(P)]), mode="r")
+        # C = sn2 I + Hs Hs^T = Lt^T Lt, from a QR of [Hs^T; sqrt(sn2) I] (no squaring of the condition)
+        Lt = np.linalg.qr(np.vstack([Hs.T, np.sqrt(sn2) * np.eye(K)]), mode="r")
         logdetC = 2 * np.sum(np.log(np.abs(np.diag(Lt))))
         a = linalg.cho_solve((Lt, False), z)
         fit = z @ a + self.r0_ / sn2
-        lml = -0.5 * fit - 0.5 * ((N - P) * np.log(sn2) + logdetC) - 0.5 * N * np.log(2 * np.pi)
+        lml = -0.5 * fit - 0.5 * ((N - K) * np.log(sn2) + logdetC) - 0.5 * N * np.log(2 * np.pi)
         if not eval_gradient:
             return lml
         Ha = R.T @ a                                    # H^T alpha
-        T = linalg.solve_triangular(Lt, R, trans="T")   # L^{-1} R
+        T = linalg.solve_triangular(Lt, R, trans="T")   # Lt^-T R
         diag_HGH = np.sum(T**2, axis=0)                 # diag(H^T G^-1 H)
         dl_ds = 0.5 * (Ha**2 - diag_HGH)
-        Ci = linalg.cho_solve((Lt, False), np.eye(P))
-        tr_Gi = (N - P) / sn2 + np.trace(Ci)
+        Ci = linalg.cho_solve((Lt, False), np.eye(K))
+        tr_Gi = (N - K) / sn2 + np.trace(Ci)
         dl_dsn2 = 0.5 * (a @ a + self.r0_ / sn2**2 - tr_Gi)
         grad = np.concatenate([ds.T @ dl_ds, [dl_dsn2 * sn2]])
         return lml, grad

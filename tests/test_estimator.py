@@ -1,0 +1,111 @@
+"""The kernel estimator: marginal likelihood gradients, solver agreement, noise-free data."""
+import numpy as np
+import pytest
+
+from lpvff.errors import SolverError
+from lpvff.estimator import EXACT_MAX_N, HilbertBasis, KernelEstimator
+from lpvff.kernels import ConstantKernel, SquaredExponential
+
+
+def problem(N=250, noise=0.05, seed=0):
+    rng = np.random.default_rng(seed)
+    rho = np.sort(rng.uniform(0.2, 0.8, N))
+    phi_a, phi_s = rng.normal(size=N), rng.normal(size=N)
+    f = 1 + np.sin(6 * rho)
+    w = 2.0 * phi_a + f * phi_s + noise * rng.normal(size=N)
+    return rho, {"a": phi_a, "s": phi_s}, w, f
+
+
+def kernels():
+    return {"a": ConstantKernel(1.0), "s": SquaredExponential(0.5, 0.2)}
+
+
+@pytest.mark.parametrize("solver", ["exact", "scalable"])
+def test_lml_gradient_matches_finite_differences(solver):
+    rho, reg, w, _ = problem()
+    est = KernelEstimator(kernels(), noise_variance=1e-2, solver=solver, optimize=False).fit(rho, reg, w)
+    th = est._theta()
+    _, g = est.log_marginal_likelihood(th, eval_gradient=True)
+    for j in range(th.size):
+        e = np.zeros_like(th)
+        e[j] = 1e-5
+        num = (est.log_marginal_likelihood(th + e) - est.log_marginal_likelihood(th - e)) / 2e-5
+        assert abs(g[j] - num) < 1e-5 * max(1, abs(num))
+
+
+def test_solvers_agree_with_the_same_hyperparameters():
+    rho, reg, w, _ = problem()
+    grid = np.linspace(0.2, 0.8, 41)
+    out = {}
+    for solver in ("exact", "scalable"):
+        est = KernelEstimator(kernels(), noise_variance=1e-2, solver=solver, optimize=False,
+                              accuracy=3.0).fit(rho, reg, w)
+        out[solver] = (est.predict("s", grid), est.log_marginal_likelihood_value_, est.predict("a", grid[:1]))
+    ex, sc = out["exact"], out["scalable"]
+    assert np.max(np.abs(ex[0] - sc[0])) < 1e-3 * np.max(np.abs(ex[0]))
+    assert abs(ex[1] - sc[1]) < 1e-2 * abs(ex[1])
+    assert abs(ex[2][0] - sc[2][0]) < 1e-4
+
+
+def test_scalable_error_shrinks_with_more_basis_functions():
+    rho, reg, w, _ = problem()
+    grid = np.linspace(0.2, 0.8, 41)
+    exact = KernelEstimator(kernels(), noise_variance=1e-2, optimize=False).fit(rho, reg, w).predict("s", grid)
+    errs = []
+    for acc in (0.5, 1.0, 2.0, 4.0):
+        est = KernelEstimator(kernels(), noise_variance=1e-2, solver="scalable", optimize=False,
+                              accuracy=acc).fit(rho, reg, w)
+        errs.append(np.max(np.abs(est.predict("s", grid) - exact)))
+    assert errs[-1] < errs[0]
+    assert errs[-1] < 1e-3 * np.max(np.abs(exact))
+
+
+def test_optimised_estimate_recovers_the_function_with_honest_band():
+    rho, reg, w, f = problem(N=400)
+    est = KernelEstimator(kernels(), noise_variance=1e-2, solver="scalable").fit(rho, reg, w)
+    grid = np.linspace(0.25, 0.75, 21)
+    m, sd = est.predict("s", grid, return_std=True)
+    truth = 1 + np.sin(6 * grid)
+    assert np.max(np.abs(m - truth)) < 0.1
+    assert np.mean(np.abs(m - truth) < 2.5 * sd) > 0.8
+    assert abs(est.predict("a", [0.5])[0] - 2.0) < 0.02
+
+
+@pytest.mark.parametrize("solver", ["exact", "scalable"])
+def test_noise_free_data_are_stable_and_exact(solver):
+    """No noise at all: the Gram matrix is singular up to the noise floor; no crash, no loss."""
+    rng = np.random.default_rng(1)
+    N = 300
+    rho = np.sort(rng.uniform(0.2, 0.8, N))
+    phi_a, phi_s = rng.normal(size=N), rng.normal(size=N)
+    theta_s = 1e-3 * rho * (1 - rho)          # a quadratic, tiny against the constant term
+    w = 1.5 * phi_a + theta_s * phi_s
+    est = KernelEstimator({"a": ConstantKernel(1.0), "s": SquaredExponential(1e-6, 0.3, (1e-16, 1e4), (0.01, 20))},
+                          noise_variance=1e-6, solver=solver).fit(rho, {"a": phi_a, "s": phi_s}, w)
+    grid = np.linspace(0.2, 0.8, 31)
+    truth = 1e-3 * grid * (1 - grid)
+    assert abs(est.predict("a", [0.5])[0] - 1.5) < 1e-7
+    assert np.max(np.abs(est.predict("s", grid) - truth)) < 1e-2 * truth.max()
+
+
+def test_hilbert_basis_is_orthonormal_with_laplacian_eigenvalues():
+    b = HilbertBasis(center=0.5, half_width=0.6, M=12)
+    x = np.linspace(-0.1, 1.1, 20001)
+    F = b(x)
+    G = (F.T @ F) * (x[1] - x[0])
+    assert np.allclose(G, np.eye(12), atol=1e-3)
+    assert np.allclose(b(x[1000:1010], 2), -(b.frequencies**2) * b(x[1000:1010]))
+
+
+def test_exact_solver_refuses_huge_records():
+    N = EXACT_MAX_N + 1
+    rho = np.linspace(0, 1, N)
+    with pytest.raises(SolverError, match="scalable"):
+        KernelEstimator({"s": SquaredExponential()}, solver="exact").fit(rho, {"s": np.ones(N)}, np.ones(N))
+
+
+def test_unexcited_regressor_is_a_clear_error():
+    rho, reg, w, _ = problem()
+    reg["s"] = np.zeros_like(w)
+    with pytest.raises(ValueError, match="identically zero"):
+        KernelEstimator(kernels()).fit(rho, reg, w)

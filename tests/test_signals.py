@@ -1,0 +1,34 @@
+"""Double integral and derivatives of sampled signals."""
+import numpy as np
+import pytest
+
+from lpvff import signals
+
+
+def test_double_integral_is_fourth_order():
+    errs = []
+    for n in (501, 1001):
+        t = np.linspace(0, 2, n)
+        u = np.sin(3 * t) + t**2
+        exact = -np.sin(3 * t) / 9 + t / 3 + t**4 / 12
+        errs.append(np.max(np.abs(signals.double_integral(t, u) - exact)))
+    assert errs[0] / errs[1] > 12          # ~16 for fourth order
+    assert errs[1] < 1e-10
+
+
+def test_double_integral_starts_at_zero_with_zero_slope():
+    t = np.linspace(0, 1, 101)
+    w = signals.double_integral(t, np.ones_like(t))
+    assert w[0] == 0.0 and np.allclose(w, t**2 / 2, atol=1e-14)
+
+
+def test_second_derivative_of_a_cubic_is_exact_inside():
+    t = np.linspace(0, 1, 201)
+    d2 = signals.second_derivative(t, t**3)
+    assert np.allclose(d2, 6 * t, atol=1e-8)
+
+
+def test_lowpass_rejects_cutoff_above_nyquist():
+    t = np.linspace(0, 1, 1001)
+    with pytest.raises(ValueError, match="Nyquist"):
+        signals.lowpass(t, t, 600.0)
