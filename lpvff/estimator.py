@@ -92,7 +92,7 @@ class HilbertBasis:
 
     def adequate_for(self, rho, length_scale: float, accuracy: float = 1.0) -> bool:
         want = HilbertBasis.for_data(rho, length_scale, accuracy=accuracy, max_M=10**6)
-        return self.half_width >= 0.999 * want.half_width and self.M >= min(want.M, 256)
+        return self.half_width >= 0.8 * want.half_width and self.M >= 0.8 * min(want.M, 256)
 
 
 # ---------------------------------------------------------------------- the estimator
@@ -125,6 +125,8 @@ class KernelEstimator:
     optimize : tune hyperparameters by maximising the log marginal likelihood.
     n_restarts : extra L-BFGS-B starts drawn log-uniformly inside the bounds.
     accuracy : scales the number of basis functions of the scalable solver.
+    polish_iterations : L-BFGS-B iterations of the exact solver on its own likelihood after
+        the reduced-rank warm start (each costs O(N^3)).
     """
 
     kernels: dict
@@ -135,6 +137,7 @@ class KernelEstimator:
     n_restarts: int = 2
     random_state: int = 0
     accuracy: float = 1.0
+    polish_iterations: int = 10
     # fitted state
     blocks: list = field(default_factory=list, init=False, repr=False)
 
@@ -285,11 +288,13 @@ class KernelEstimator:
 
     @staticmethod
     def _cholesky(G):
+        """Upper Cholesky factor (the upper variant is several times faster in OpenBLAS here)."""
         jitter = 0.0
         scale = np.mean(np.diag(G))
         for _ in range(8):
             try:
-                return linalg.cholesky(G + jitter * np.eye(len(G)) if jitter else G, lower=True)
+                return linalg.cholesky(G + jitter * np.eye(len(G)) if jitter else G, lower=False,
+                                       check_finite=False)
             except linalg.LinAlgError:
                 jitter = scale * 1e-12 if jitter == 0 else jitter * 100
         raise SolverError("Gram matrix is not positive definite even with jitter")
@@ -300,12 +305,12 @@ class KernelEstimator:
         G0, dG = self._gram0(kernels, sn2, eval_gradient)
         L0 = self._cholesky(G0)
         Hs = self.H_ * np.sqrt(s)[None, :]
-        G0iHs = linalg.cho_solve((L0, True), Hs)
+        G0iHs = linalg.cho_solve((L0, False), Hs)
         Bp = np.eye(self.P_) + Hs.T @ G0iHs
-        LB = linalg.cholesky(Bp, lower=True)
-        G0iw = linalg.cho_solve((L0, True), self.w_)
+        LB = linalg.cholesky(Bp, lower=False)
+        G0iw = linalg.cho_solve((L0, False), self.w_)
         what = Hs.T @ G0iw
-        alpha = G0iw - G0iHs @ linalg.cho_solve((LB, True), what)
+        alpha = G0iw - G0iHs @ linalg.cho_solve((LB, False), what)
         return dict(kernels=kernels, sn2=sn2, s=s, ds=ds, dG=dG, L0=L0, Hs=Hs, G0iHs=G0iHs,
                     LB=LB, alpha=alpha)
 
@@ -318,8 +323,8 @@ class KernelEstimator:
         if not eval_gradient:
             return lml
         alpha = f["alpha"]
-        Gi = linalg.cho_solve((f["L0"], True), np.eye(N))
-        Gi -= f["G0iHs"] @ linalg.cho_solve((f["LB"], True), f["G0iHs"].T)
+        Gi = linalg.cho_solve((f["L0"], False), np.eye(N))
+        Gi -= f["G0iHs"] @ linalg.cho_solve((f["LB"], False), f["G0iHs"].T)
         grad = []
         i = 0
         dG_iter = iter(f["dG"])
@@ -355,15 +360,16 @@ class KernelEstimator:
                                    accuracy=max(self.accuracy, 2.0))
             warm.fit(rho, regressors, w)
             self._apply(warm._theta())
-            theta0 = self._optimize(self._theta(), restarts=0)
+            theta0 = self._optimize(self._theta(), restarts=0, maxiter=self.polish_iterations)
             self._apply(theta0)
         elif self.optimize:
-            for _ in range(4):
-                theta0 = self._optimize(theta0)
+            theta0 = self._optimize(theta0)
+            for _ in range(3):
                 self._apply(theta0)
                 if self.solver != "scalable" or self._basis_adequate():
                     break
-                self._build_features()       # length scale moved: enlarge the basis, re-tune
+                self._build_features()       # length scale moved: refit the basis, re-tune from here
+                theta0 = self._optimize(self._theta(), restarts=0)
         else:
             self._apply(theta0)
         self._posterior()
@@ -373,7 +379,7 @@ class KernelEstimator:
         return all(b.basis is None or b.basis.adequate_for(self.rho_, b.kernel.length_scale, self.accuracy)
                    for b in self.blocks)
 
-    def _optimize(self, theta0, restarts=None):
+    def _optimize(self, theta0, restarts=None, maxiter=15000):
         bounds = self._bounds()
         restarts = self.n_restarts if restarts is None else restarts
 
@@ -392,7 +398,8 @@ class KernelEstimator:
             starts.append(rng.uniform(bounds[:, 0], bounds[:, 1]))
         best = None
         for th in starts:
-            res = optimize.minimize(obj, th, jac=True, method="L-BFGS-B", bounds=bounds)
+            res = optimize.minimize(obj, th, jac=True, method="L-BFGS-B", bounds=bounds,
+                                    options={"maxiter": maxiter})
             if best is None or res.fun < best.fun:
                 best = res
         return best.x
@@ -423,10 +430,10 @@ class KernelEstimator:
             self.factors_ = f
             # weights by generalised least squares in P dimensions (Woodbury), then
             # alpha = G0^-1 (w - H m): avoids H^T alpha with alpha of size 1/sigma^2
-            self.weight_mean_ = sq * linalg.cho_solve((f["LB"], True), f["Hs"].T @ linalg.cho_solve((f["L0"], True), self.w_))
-            self.alpha_ = linalg.cho_solve((f["L0"], True), self.w_ - self.H_ @ self.weight_mean_)
+            self.weight_mean_ = sq * linalg.cho_solve((f["LB"], False), f["Hs"].T @ linalg.cho_solve((f["L0"], False), self.w_))
+            self.alpha_ = linalg.cho_solve((f["L0"], False), self.w_ - self.H_ @ self.weight_mean_)
             f["alpha"] = self.alpha_
-            Bi = linalg.cho_solve((f["LB"], True), np.eye(self.P_))
+            Bi = linalg.cho_solve((f["LB"], False), np.eye(self.P_))
             self.weight_cov_ = sq[:, None] * Bi * sq[None, :]
         resid = self.w_ - self.predict_data()
         self.residual_ = resid * self.w_scale_
@@ -461,9 +468,9 @@ class KernelEstimator:
             return m * unit
         f = self.factors_
         V = (b.regressor[:, None] * Ks.T)                       # D K(rho, rho*)
-        G0iV = linalg.cho_solve((f["L0"], True), V)
+        G0iV = linalg.cho_solve((f["L0"], False), V)
         corr = f["G0iHs"].T @ V
-        quad = np.sum(V * G0iV, axis=0) - np.sum(corr * linalg.cho_solve((f["LB"], True), corr), axis=0)
+        quad = np.sum(V * G0iV, axis=0) - np.sum(corr * linalg.cho_solve((f["LB"], False), corr), axis=0)
         prior = np.array([k(np.array([x]), dx=derivative, dy=derivative)[0, 0] for x in rho_star])
         return m * unit, np.sqrt(np.maximum(prior - quad, 0)) * unit
 

@@ -1,0 +1,78 @@
+"""identify on clean closed-loop records recovers the plant's parameters (issue 2)."""
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from lpvff.benchmark import BenchmarkSettings
+from lpvff.dataio import save_record
+from lpvff.identification import identify
+from lpvff.plant import TwoMassSpringDamper
+from lpvff.simulation import simulate
+from lpvff.trajectory import Bounds, multi_move
+
+P = TwoMassSpringDamper()
+S = BenchmarkSettings()
+
+
+@pytest.fixture(scope="module")
+def there_and_back():
+    """A record unlike the benchmark's: 1 ms sampling, several moves, different bounds."""
+    traj = multi_move([0.3, 0.75, 0.25, 0.6], Bounds(0.4, 1.5, 10, 100), Ts=1e-3, dwell=0.1)
+    return simulate(traj, None, controller=S.controller, Ts=1e-3, substeps=4)
+
+
+@pytest.fixture(scope="module")
+def short_record():
+    """A shorter record (~1000 samples at 2 ms) for the O(N^3) exact solver."""
+    traj = multi_move([0.25, 0.75, 0.3], Bounds(0.5, 2, 10, 100), Ts=2e-3, dwell=0.05)
+    return simulate(traj, None, controller=S.controller, Ts=2e-3, substeps=4)
+
+
+def theta3_error(rho, snap):
+    return float(np.max(np.abs(np.asarray(snap) - P.theta_snap(rho)) / P.theta_snap(rho)))
+
+
+@pytest.mark.parametrize("solver", ["scalable", "exact"])
+def test_identify_recovers_theta3_and_mass(there_and_back, short_record, solver):
+    d = there_and_back if solver == "scalable" else short_record
+    model = identify(d.t, d.u, d.y, d.rho, solver=solver)
+    rho = model.grid(101)
+    assert theta3_error(rho, model.theta("snap", rho)) < 0.05
+    assert abs(model.theta_acceleration - 1.5) < 0.01 * 1.5
+    # the posterior band is not absurdly wide
+    _, sd = model.theta("snap", rho, return_std=True)
+    assert np.all(sd < 0.5 * P.theta_snap(rho))
+
+
+def test_identify_command_on_a_csv_record(there_and_back, tmp_path):
+    path = tmp_path / "record.csv"
+    save_record(path, there_and_back.as_columns())
+    out = tmp_path / "id.json"
+    proc = subprocess.run([sys.executable, "-m", "lpvff", "identify", str(path), "--json", str(out)],
+                          capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    res = json.loads(out.read_text())
+    rho = np.array(res["rho"])
+    assert len(rho) >= 50 and res["solver"] == "scalable" and res["n"] == there_and_back.t.size
+    assert abs(rho.min() - there_and_back.rho.min()) < 1e-12
+    assert theta3_error(rho, res["theta"]["snap"]) < 0.05
+    assert abs(res["theta"]["acceleration"][0] - 1.5) < 0.015
+    assert np.isfinite(res["log_marginal_likelihood"])
+
+
+def test_record_that_does_not_start_at_zero_needs_the_initial_conditions(there_and_back):
+    """Using y instead of y - y0 (w(0) = w'(0) = 0 ignored) ruins the velocity parameter."""
+    from lpvff import signals
+    from lpvff.estimator import KernelEstimator
+    from lpvff.identification import default_kernels
+    d = there_and_back
+    reg = {"velocity": signals.integral(d.t, d.y), "acceleration": d.y,
+           "snap": signals.second_derivative(d.t, d.y)}
+    est = KernelEstimator(default_kernels(d.rho), solver="scalable").fit(d.rho, reg, signals.double_integral(d.t, d.u))
+    wrong = est.predict("velocity", [0.5])[0]
+    right = identify(d.t, d.u, d.y, d.rho).theta_velocity
+    assert abs(right - P.c2) < 0.05 * P.c2
+    assert abs(wrong - P.c2) > 10 * abs(right - P.c2)
