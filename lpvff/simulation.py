@@ -191,8 +191,7 @@ def simulate(trajectory, feedforward=None, *, plant: TwoMassSpringDamper | None 
             extra = np.zeros(n_real)
             if history is not None:
                 u_cmd = command(stage, i, z, nk)
-                if stage != 1:
-                    history[half_index] = u_cmd
+                history[half_index] = u_cmd      # mid-step: k3 overwrites k2's value
                 extra = extra + delayed(half_index) - u_cmd
             if disturbance is not None:
                 extra = extra + disturbance(time, z[:4])

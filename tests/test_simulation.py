@@ -83,3 +83,17 @@ def test_disturbance_and_delay_change_the_response():
     assert np.max(np.abs(late.y - base.y)) > 1e-6
     with pytest.raises(ValueError, match="input_delay"):
         simulate(TRAJ, None, substeps=2, input_delay=1e-5, **KW)
+
+
+def test_delayed_force_is_what_the_plant_obeys():
+    """With an input delay of two samples, the w-relation holds for the force shifted by two samples."""
+    d = simulate(TRAJ, None, substeps=4, input_delay=2 * S.Ts, **KW)
+    applied = np.concatenate([[0.0, 0.0], d.u[:-2]])
+    dev = d.y - d.y[0]
+    model = (P.c2 * signals.integral(d.t, dev) + (P.m1 + P.m2) * dev
+             + P.theta_snap(d.rho) * signals.second_derivative(d.t, d.y))
+    w_applied = signals.double_integral(d.t, applied)
+    w_recorded = signals.double_integral(d.t, d.u)
+    scale = np.max(np.abs(w_applied))
+    assert np.max(np.abs(w_applied - model)) < 1e-5 * scale
+    assert np.max(np.abs(w_recorded - model)) > 10 * np.max(np.abs(w_applied - model))
