@@ -1,0 +1,213 @@
+"""Tests of lpvff.diagnosis: evidence identities, undeclared effects in simulated closed-loop
+data (found, named, quantified, compensated), silence on data without an effect, and the
+published EMPS inverse-model numbers."""
+
+import numpy as np
+import pytest
+
+from lpvff import diagnosis as D
+from lpvff.dataio import Record
+from lpvff.errors import DataError
+from lpvff.simulation import simulate
+from lpvff.trajectory import Bounds, multi_move
+
+TS = 2e-3
+FC, F0, A_COG, P_COG, DELAY = 0.3, 0.2, 0.2, 0.05, 4e-3
+
+
+# ---------------------------------------------------------------- evidence
+
+
+def dense_log_evidence(X, y, s2, v):
+    """log N(y; 0, s2 I + X diag(v) X^T) on unit-RMS scaled y and columns (the module's convention)."""
+    ys = y / np.sqrt(np.mean(y**2))
+    Xs = X / np.sqrt(np.mean(X**2, axis=0))
+    C = s2 * np.eye(len(y)) + (Xs * v) @ Xs.T
+    _, logdet = np.linalg.slogdet(C)
+    ll = -0.5 * (logdet + ys @ np.linalg.solve(C, ys) + len(y) * np.log(2 * np.pi))
+    return ll - len(y) * np.log(np.sqrt(np.mean(y**2)))
+
+
+def test_evidence_matches_dense_gaussian_and_is_a_maximum():
+    rng = np.random.default_rng(0)
+    X = rng.normal(size=(120, 3))
+    y = 2 * X[:, 0] - 0.3 * X[:, 1] + 0.5 * rng.normal(size=120)
+    value, det = D.log_evidence(X, y, return_details=True)
+    s2, v = det["noise_variance"], det["prior_variances"]
+    assert value == pytest.approx(dense_log_evidence(X, y, s2, v), abs=1e-8)
+    # a stationary point: perturbing any hyperparameter lowers the evidence
+    for k in range(4):
+        for f in (0.9, 1.1):
+            s2p, vp = s2, v.copy()
+            if k == 0:
+                s2p = s2 * f
+            else:
+                vp[k - 1] *= f
+            assert dense_log_evidence(X, y, s2p, vp) <= value + 1e-9
+
+
+def test_useless_columns_never_pass_the_threshold():
+    """ARD gain of regressors unrelated to y: >= 0 (nested models) and far below 10 nats."""
+    rng = np.random.default_rng(1)
+    gains = []
+    for _ in range(40):
+        X = rng.normal(size=(300, 2))
+        y = X[:, 0] + rng.normal(size=300)
+        extra = rng.normal(size=(300, 2))
+        gains.append(D.log_evidence(np.hstack([X, extra]), y) - D.log_evidence(X, y))
+    gains = np.array(gains)
+    assert gains.min() > -1e-6
+    assert gains.max() < D.THRESHOLD / 2
+
+
+def test_taylor_shift_of_the_reference_is_exact_for_a_quartic():
+    """force_from_derivatives with a delay equals the model evaluated at r(t + tau)."""
+    t = np.linspace(0, 1, 11)
+    c = np.array([0.3, -0.2, 0.5, 1.0, -0.7])          # r = sum c_k t^k
+    p = np.polynomial.Polynomial(c)
+    R = np.array([p.deriv(k)(t) for k in range(5)])
+    tau = 0.013
+    Rs = np.array([p.deriv(k)(t + tau) for k in range(5)])
+    model = D.Model(effects=("jerk", "snap", "delay"), delay=tau,
+                    names=["velocity", "acceleration", "jerk", "snap", "snap_p", "snap_p2"],
+                    theta=np.array([0.1, 1.5, 0.01, 1e-3, 2e-4, 3e-4]), basis=(0.5, 0.3))
+    direct = D.Model(effects=("jerk", "snap"), names=model.names, theta=model.theta, basis=model.basis)
+    np.testing.assert_allclose(model.force_from_derivatives(R), direct.evaluate(*Rs), rtol=1e-12, atol=1e-12)
+
+
+def test_bad_input():
+    t = np.arange(100) * 1e-3
+    with pytest.raises(DataError):
+        D.diagnose(Record(t=t, r=t, rho=t, u=t, y=t))           # too short
+    ref = Record(t=np.arange(1000) * 1e-3, r=np.zeros(1000), rho=np.zeros(1000))
+    with pytest.raises(DataError):
+        D.diagnose(ref)                                          # no u, y
+
+
+# ---------------------------------------------------------------- simulated plant
+
+
+@pytest.fixture(scope="module")
+def trajectory():
+    return multi_move([0.2, 0.8, 0.3], Bounds(0.5, 1, 4, 16), Ts=TS, dwell=0.2)
+
+
+@pytest.fixture(scope="module")
+def noise(trajectory):
+    n = int(round(trajectory.duration / TS)) + 1
+    return 1e-7 * np.random.default_rng(7).standard_normal(n)
+
+
+CASES = {
+    "clean": lambda noise: {},
+    "noisy": lambda noise: {"noise": noise},
+    "coulomb": lambda noise: {"noise": noise, "disturbance": lambda t, x: -FC * np.tanh(x[2] / 1e-3)},
+    "offset": lambda noise: {"noise": noise, "disturbance": lambda t, x: F0 * np.ones(x.shape[1])},
+    "cogging": lambda noise: {"noise": noise,
+                              "disturbance": lambda t, x: A_COG * np.sin(2 * np.pi * x[0] / P_COG)},
+    "delay": lambda noise: {"noise": noise, "input_delay": DELAY},
+}
+
+
+@pytest.fixture(scope="module")
+def runs(trajectory, noise):
+    """Each case simulated once (feedback only), lazily."""
+    cache = {}
+
+    def get(name):
+        if name not in cache:
+            kw = CASES[name](noise)
+            data = simulate(trajectory, Ts=TS, substeps=8, **kw)
+            cache[name] = (kw, Record(**data.as_columns()))
+        return cache[name]
+    return get
+
+
+@pytest.mark.parametrize("name", ["clean", "noisy"])
+def test_no_effect_reported_without_one(runs, name):
+    _, record = runs(name)
+    result = D.diagnose(record)
+    out = result.to_dict()
+    assert out["effect"] == "none" and out["effects"] == [] and out["steps"] == []
+    # the rigid-body parameters of the plant: m1 + m2 = 1.5 kg, c = 1e-4 (negligible)
+    assert out["baseline_parameters"]["acceleration"] == pytest.approx(1.5, rel=2e-3)
+    assert out["rms_after"] == out["rms_before"]
+
+
+def test_force_offset(runs):
+    _, record = runs("offset")
+    out = D.diagnose(record, max_steps=1).to_dict()
+    assert out["effect"] == "force_offset"
+    # the disturbance pushes with +F0, so the inverse model needs -F0
+    assert out["steps"][0]["parameters"]["offset"] == pytest.approx(-F0, rel=0.02)
+
+
+def test_delay(runs):
+    _, record = runs("delay")
+    out = D.diagnose(record, max_steps=1).to_dict()
+    assert out["effect"] == "delay"
+    assert out["steps"][0]["parameters"]["delay"] == pytest.approx(DELAY, abs=0.1 * TS)
+
+
+def closed_loop_ratio(trajectory, kw, result):
+    before, after = result.simulation_feedforwards()
+    e_before = simulate(trajectory, before, Ts=TS, substeps=8, **kw).rms_error()
+    e_after = simulate(trajectory, after, Ts=TS, substeps=8, **kw).rms_error()
+    return e_before / e_after
+
+
+def test_coulomb_friction_found_first_and_compensated(runs, trajectory):
+    kw, record = runs("coulomb")
+    result = D.diagnose(record, max_steps=1)
+    out = result.to_dict()
+    assert out["effect"] == "coulomb_friction"
+    assert out["steps"][0]["parameters"]["coulomb"] == pytest.approx(FC, rel=0.1)
+    assert out["relative_error_after"] < out["relative_error_before"] / 3
+    assert closed_loop_ratio(trajectory, kw, result) >= 3
+
+
+def test_cogging_found_with_its_period_and_compensated(runs, trajectory):
+    kw, record = runs("cogging")
+    result = D.diagnose(record)
+    out = result.to_dict()
+    assert out["effects"] == ["cogging"]
+    p = out["steps"][0]["parameters"]
+    assert p["period"] == pytest.approx(P_COG, rel=2e-3)
+    assert p["cogging_amplitude"] == pytest.approx(A_COG, rel=0.05)
+    assert closed_loop_ratio(trajectory, kw, result) >= 3
+    # the feedforward for a sampled reference (differentiated numerically) agrees with the
+    # one evaluated on the exact reference derivatives
+    t, u_before, u_after = result.feedforward(record.reference())
+    R = trajectory(t, 4)
+    exact = result.final.force_from_derivatives(R)
+    inner = slice(50, -50)
+    assert np.max(np.abs(u_after - exact)[inner]) < 0.02 * np.max(np.abs(exact))
+
+
+# ---------------------------------------------------------------- EMPS (measured data)
+
+
+@pytest.fixture(scope="module")
+def emps():
+    try:
+        return D.load_emps("estimation"), D.load_emps("validation")
+    except DataError as exc:
+        pytest.skip(f"EMPS data not available: {exc}")
+
+
+def test_emps_published_inverse_model(emps):
+    """The published recipe reproduces 4.08 % / 5.98 % (M qdd + Fv qd + Fc sign(qd) + offset)
+    and the asymmetric model's 3.11 %, and the parameters agree with the published ones."""
+    est, val = emps
+    model, m = D.refit(est, ["coulomb_friction", "force_offset"])
+    p = model.parameters()
+    pub = D.PUBLISHED_EMPS["symmetric"]
+    assert m["relative_error"] == pytest.approx(pub["relative_error_estimation"], abs=1e-3)
+    assert D.evaluate(val, model)["relative_error"] == pytest.approx(pub["relative_error_validation"], abs=1e-3)
+    assert p["acceleration"] == pytest.approx(pub["M"], rel=2e-3)
+    assert p["velocity"] == pytest.approx(pub["Fv"], rel=5e-3)
+    assert p["coulomb"] == pytest.approx(pub["Fc"], rel=5e-3)
+    assert p["offset"] == pytest.approx(pub["offset"], rel=2e-2)
+    _, ma = D.refit(est, ["coulomb_friction", "force_offset", "asymmetric_friction"])
+    assert ma["relative_error"] == pytest.approx(D.PUBLISHED_EMPS["asymmetric"]["relative_error_estimation"],
+                                                 abs=1e-3)
