@@ -53,6 +53,7 @@ class BenchmarkSettings:
     rho_bar: float = 0.5
     identification_feedforward: str = "none"
     solver: str = "exact"
+    identification_method: str = "raw"     # Procedure 1 literally: clean data, every sample
     hyperparameters_from: str = "marginal likelihood (reduced-rank warm start, polished on the exact one)"
     w_from: str = "double integral of the sampled force (lpvff.signals.double_integral)"
     lti_parameters: str = "true parameters at rho_bar (paper Section 5.2)"
@@ -134,7 +135,7 @@ def run(settings: BenchmarkSettings | None = None, *, with_true: bool = True) ->
     if s.noise_std > 0:
         noise = np.random.default_rng(s.seed).normal(0.0, s.noise_std, s.n_samples)
     data = simulate(traj, None, noise=noise, **sim)
-    model = identify(data.t, data.u, data.y, data.rho, solver=s.solver)
+    model = identify(data.t, data.u, data.y, data.rho, method=s.identification_method, solver=s.solver)
     ffs = model.feedforwards(s.rho_bar)
     true_ffs = true_feedforwards(plant, s.rho_bar)
     ffs["lti"] = true_ffs["lti"]

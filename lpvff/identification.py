@@ -21,6 +21,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import signals
+from .errors import LpvffError
 from .estimator import KernelEstimator
 from .feedforward import ParameterFunction, paper_feedforwards
 from .kernels import ConstantKernel, SquaredExponential
@@ -82,14 +83,29 @@ class IdentifiedFeedforward:
         return np.linspace(*self.rho_range, n)
 
 
-def identify(t, u, y, rho, *, solver: str = "scalable", w=None, cutoff: float | None = None,
-             kernels: dict | None = None, n_restarts: int = 2, random_state: int = 0) -> IdentifiedFeedforward:
+METHODS = ("lowpass", "raw")
+
+
+def identify(t, u, y, rho, *, method: str = "lowpass", solver: str = "scalable", w=None,
+             cutoff: float | None = None, kernels: dict | None = None, n_restarts: int = 2,
+             random_state: int = 0) -> IdentifiedFeedforward:
     """Identify ``theta_velocity``, ``theta_acceleration`` and ``theta_snap(rho)`` from a record.
 
-    ``w`` may be given (e.g. the simulator's exact double integral); otherwise it is
-    computed from ``u`` by :func:`lpvff.signals.double_integral`.  ``cutoff`` [Hz]
-    low-passes ``y`` before it is differentiated.
+    ``method="lowpass"`` (default, robust to measurement noise; book chapter 6) filters
+    ``w`` and ``y`` with the same zero-phase low-pass, its cutoff chosen from the
+    record's noise level, and decimates to the filter's bandwidth: see
+    :func:`lpvff.noise.identify_lowpass`.  ``method="raw"`` is Procedure 1 literally:
+    every sample, ``y''`` by central differences (``cutoff`` [Hz] optionally low-passes
+    ``y`` before it is differentiated).  ``w`` may be given (e.g. the simulator's
+    exact double integral); otherwise it is :func:`lpvff.signals.double_integral` of ``u``.
     """
+    if method == "lowpass":
+        from .noise import identify_lowpass   # noise builds on this module
+
+        return identify_lowpass(t, u, y, rho, cutoff=cutoff, w=w, solver=solver, kernels=kernels,
+                                n_restarts=n_restarts, random_state=random_state)
+    if method != "raw":
+        raise LpvffError(f"method must be one of {METHODS}, got {method!r}")
     t = np.asarray(t, dtype=float)
     rho = np.asarray(rho, dtype=float)
     w = signals.double_integral(t, u) if w is None else np.asarray(w, dtype=float)
