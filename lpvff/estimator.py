@@ -95,6 +95,23 @@ class HilbertBasis:
         return self.half_width >= 0.8 * want.half_width and self.M >= 0.8 * min(want.M, 256)
 
 
+def _r_factor(H: np.ndarray, w: np.ndarray, chunk: int = 8192):
+    """``R``, ``Q^T w`` and ``||w - Q Q^T w||^2`` of ``H = Q R`` without forming Q.
+
+    A blocked ("tall-skinny") QR of ``[H | w]``: QR of each block of rows, then of
+    the stacked triangular factors; memory stays O(chunk P + P^2).
+    """
+    N, P = H.shape
+    parts = []
+    for i in range(0, N, chunk):
+        A = np.column_stack([H[i:i + chunk], w[i:i + chunk]])
+        parts.append(linalg.qr(A, mode="r", check_finite=False)[0][:P + 1])
+    Ra = linalg.qr(np.vstack(parts), mode="r", check_finite=False)[0]
+    K = min(P, Ra.shape[0])
+    r0 = float(Ra[P, P] ** 2) if Ra.shape[0] > P else 0.0
+    return Ra[:K, :P], Ra[:K, P], r0
+
+
 # ---------------------------------------------------------------------- the estimator
 @dataclass
 class _Block:
@@ -136,7 +153,7 @@ class KernelEstimator:
     optimize: bool = True
     n_restarts: int = 2
     random_state: int = 0
-    accuracy: float = 1.0
+    accuracy: float = 2.0
     polish_iterations: int = 10
     # fitted state
     blocks: list = field(default_factory=list, init=False, repr=False)
@@ -195,11 +212,7 @@ class KernelEstimator:
         self.P_ = P
         self.all_weights_ = all(not b.function_space for b in self.blocks)
         if self.all_weights_:
-            Q, R = np.linalg.qr(self.H_)
-            self.R_ = R
-            self.z_ = Q.T @ self.w_
-            self.r0_ = float(np.sum((self.w_ - Q @ self.z_) ** 2))
-            del Q
+            self.R_, self.z_, self.r0_ = _r_factor(self.H_, self.w_)
 
     # -------------------------------------------------------- hyperparameters
     def _theta(self):
@@ -376,8 +389,15 @@ class KernelEstimator:
         return self
 
     def _basis_adequate(self):
-        return all(b.basis is None or b.basis.adequate_for(self.rho_, b.kernel.length_scale, self.accuracy)
-                   for b in self.blocks)
+        """The basis suits the tuned length scale: wide and rich enough, and not needlessly large."""
+        for b in self.blocks:
+            if b.basis is None:
+                continue
+            ell = b.kernel.length_scale
+            want = HilbertBasis.for_data(self.rho_, ell, accuracy=self.accuracy)
+            if not b.basis.adequate_for(self.rho_, ell, self.accuracy) or b.basis.M > 1.5 * want.M:
+                return False
+        return True
 
     def _optimize(self, theta0, restarts=None, maxiter=15000):
         bounds = self._bounds()

@@ -162,7 +162,9 @@ def identify_lowpass(t, u, y, rho, *, cutoff: float | None = None, sigma: float 
     """Identify with ``w`` and ``y`` filtered by the same zero-phase low-pass, then decimated.
 
     ``cutoff`` [Hz] defaults to :func:`choose_cutoff` (with ``sigma`` from
-    :func:`noise_std` unless given).  With ``decimate`` every ``q``-th sample is
+    :func:`noise_std` unless given); when that rule finds no band where noise
+    dominates (an effectively noise-free record), nothing is filtered and the raw
+    Procedure 1 is used.  With ``decimate`` every ``q``-th sample is
     kept, ``q = floor(fs / (2 cutoff))``, so the new Nyquist frequency is the
     cutoff: the filtered equation error is then nearly white and the kernel
     estimator's white-noise model (hence its posterior band) holds; ``spacing``
@@ -175,9 +177,18 @@ def identify_lowpass(t, u, y, rho, *, cutoff: float | None = None, sigma: float 
     """
     t, u, y, rho = _check(t, u, y, rho)
     w = signals.double_integral(t, u) if w is None else np.asarray(w, dtype=float)
+    Ts = signals.sample_time(t)
     if cutoff is None:
         cutoff = choose_cutoff(t, y, sigma)
-    Ts = signals.sample_time(t)
+        if cutoff >= 0.99 * 0.4 / Ts:
+            # the measured noise leaves the whole band usable: nothing to filter, and
+            # Procedure 1 on every sample (with the estimator's numerical noise floor) applies
+            from .identification import identify
+            model = identify(t, u, y, rho, method="raw", solver=solver, w=w, kernels=kernels,
+                             n_restarts=n_restarts, random_state=random_state)
+            model.cutoff, model.decimation = None, 1
+            model.sample_index = np.arange(t.size)
+            return model
     if not 0 < cutoff < 0.5 / Ts:
         raise DataError(f"cutoff {cutoff:g} Hz must lie between 0 and the Nyquist frequency {0.5 / Ts:g} Hz")
     wf, reg = lowpass_regressors(t, y, w, cutoff, order)
