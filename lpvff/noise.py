@@ -101,6 +101,9 @@ def choose_cutoff(t, y, sigma: float | None = None, *, snr: float = 100.0, fmin:
 
 
 # ------------------------------------------------------- consistent low-pass
+RAW_NOISE_LIMIT = 1e-3
+"""Below this ratio of acceleration noise to acceleration RMS the record is used unfiltered."""
+
 MIN_FIT_SAMPLES = 40
 """Decimation never leaves fewer samples than this (a short record keeps a denser grid)."""
 
@@ -162,9 +165,9 @@ def identify_lowpass(t, u, y, rho, *, cutoff: float | None = None, sigma: float 
     """Identify with ``w`` and ``y`` filtered by the same zero-phase low-pass, then decimated.
 
     ``cutoff`` [Hz] defaults to :func:`choose_cutoff` (with ``sigma`` from
-    :func:`noise_std` unless given); when that rule finds no band where noise
-    dominates (an effectively noise-free record), nothing is filtered and the raw
-    Procedure 1 is used.  With ``decimate`` every ``q``-th sample is
+    :func:`noise_std` unless given).  When the noise that differentiation puts into
+    ``y''`` is below ``RAW_NOISE_LIMIT`` of its RMS (an effectively noise-free
+    record), nothing is filtered and the raw Procedure 1 is used.  With ``decimate`` every ``q``-th sample is
     kept, ``q = floor(fs / (2 cutoff))``, so the new Nyquist frequency is the
     cutoff: the filtered equation error is then nearly white and the kernel
     estimator's white-noise model (hence its posterior band) holds; ``spacing``
@@ -179,16 +182,21 @@ def identify_lowpass(t, u, y, rho, *, cutoff: float | None = None, sigma: float 
     w = signals.double_integral(t, u) if w is None else np.asarray(w, dtype=float)
     Ts = signals.sample_time(t)
     if cutoff is None:
-        cutoff = choose_cutoff(t, y, sigma)
-        if cutoff >= 0.99 * 0.4 / Ts:
-            # the measured noise leaves the whole band usable: nothing to filter, and
-            # Procedure 1 on every sample (with the estimator's numerical noise floor) applies
+        sigma = noise_std(y) if sigma is None else float(sigma)
+        # noise in the snap regressor relative to its signal: the three-point stencil turns
+        # white position noise sigma into sqrt(6) sigma / Ts^2 of acceleration noise
+        acc = signals.second_derivative(t, y - y[0])[1:-1]
+        rel = np.sqrt(6) * sigma / Ts**2 / max(float(np.sqrt(np.mean(acc**2))), 1e-300)
+        if rel < RAW_NOISE_LIMIT:
+            # differentiating the record costs nothing: no filter, Procedure 1 on every sample
+            # (with the estimator's numerical noise floor)
             from .identification import identify
             model = identify(t, u, y, rho, method="raw", solver=solver, w=w, kernels=kernels,
                              n_restarts=n_restarts, random_state=random_state)
             model.cutoff, model.decimation = None, 1
             model.sample_index = np.arange(t.size)
             return model
+        cutoff = choose_cutoff(t, y, sigma)
     if not 0 < cutoff < 0.5 / Ts:
         raise DataError(f"cutoff {cutoff:g} Hz must lie between 0 and the Nyquist frequency {0.5 / Ts:g} Hz")
     wf, reg = lowpass_regressors(t, y, w, cutoff, order)
