@@ -322,22 +322,25 @@ def load_results(path=RESULTS) -> dict:
 
 
 def table(results: dict) -> str:
-    """Wall time, peak memory and theta_snap error (max |estimate - truth| / max truth) per N."""
-    head = f"{'N':>9s} | {'exact s':>8s} {'MiB':>6s} {'err':>6s} | {'scalable s':>10s} {'MiB':>6s} {'err':>6s} {'M':>3s}"
+    """Wall and CPU time, peak memory, theta_snap error (max |estimate - truth| / max truth) and load per N."""
+    head = (f"{'N':>9s} | {'exact s':>8s} {'cpu s':>6s} {'MiB':>6s} {'err':>6s} | "
+            f"{'scalable s':>10s} {'cpu s':>6s} {'MiB':>6s} {'err':>6s} {'M':>3s} | {'load':>4s}")
     lines = [head]
     by = {(r["solver"], r["n"]): r for r in results["rows"]}
     for n in sorted({r["n"] for r in results["rows"]}):
-        cells = []
+        cells, load = [], []
         for s in ("exact", "scalable"):
             r = by.get((s, n))
             w = 8 if s == "exact" else 10
             if r is None or r["returncode"] != 0:
-                cells.append(f"{'-':>{w}s} {'-':>6s} {'-':>6s}" + ("" if s == "exact" else f" {'-':>3s}"))
+                cells.append(f"{'-':>{w}s} {'-':>6s} {'-':>6s} {'-':>6s}" + ("" if s == "exact" else f" {'-':>3s}"))
             else:
-                c = (f"{r['seconds']:{w}.2f} {r['peak_bytes'] / 2**20:6.0f} "
+                load.append(r.get("load_average", float("nan")))
+                c = (f"{r['seconds']:{w}.2f} {r['cpu_seconds']:6.2f} {r['peak_bytes'] / 2**20:6.0f} "
                      f"{r['theta_snap_max_relative_error']:6.1%}")
-                cells.append(c if s == "exact" else c + f" {r['basis_functions']:3d}")
-        lines.append(f"{n:>9d} | {cells[0]} | {cells[1]}")
+                M = r["basis_functions"]
+                cells.append(c if s == "exact" else c + f" {M if M is not None else '-':>3}")
+        lines.append(f"{n:>9d} | {cells[0]} | {cells[1]} | {max(load) if load else float('nan'):4.1f}")
     return "\n".join(lines)
 
 
