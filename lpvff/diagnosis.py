@@ -36,6 +36,26 @@ chi-square variable with as many degrees of freedom as the columns added, so
 ``P(gain > 10) <= P(chi2_2 > 20) = e^-10``; the union bound over a grid of N
 trial values is removed by the ``log N`` penalty. The rule thus accepts a
 spurious effect with probability ~1e-4 per step when the residual is white.
+
+Two safeguards against a *systematic* remainder that no candidate describes (the evidence
+trusts its white-noise model and passes such remainders to whichever column fits them):
+
+* blocked cross-validation: the evidence data are cut into ``CV_FOLDS = 5`` contiguous blocks;
+  the model with the candidate (its searched parameter -- period, delay, smoothing -- chosen
+  on the training blocks, refined continuously for period and delay) must leave at most
+  ``CV_MAX_RATIO = 0.5`` of the held-out residual energy of the model without it. Among the
+  candidates above the evidence threshold, the best one that passes is added;
+* the stick regime: once a friction term is in the model, the evidence data with
+  ``|velocity| < STICK_FRACTION * max|velocity|`` (2 %) are left out, because at rest the
+  friction force is set by the loop, not by a function of the velocity; the parameters of
+  models with friction are then fitted on the moving samples too (the error metrics stay on
+  all samples).
+
+Candidates: Coulomb friction (``tanh(v / eps)``, eps on a grid), force offset, asymmetric
+friction, jerk, the paper's snap term with a quadratic ``theta_snap(position)``, cogging (period
+searched on a grid uniform in 1/P down to the shortest period still inside the fit band at low
+speed), a delay of all regressors (+-20 samples, at least +-25 ms), and a smooth
+position-dependent force (Legendre polynomials of degree 1..4 of the scaled position).
 """
 from __future__ import annotations
 
@@ -58,7 +78,10 @@ __all__ = [
 #: Evidence threshold [nats] after the search penalty.
 THRESHOLD = 10.0
 #: The candidate effects, in the order they are tried.
-EFFECTS = ("coulomb_friction", "force_offset", "asymmetric_friction", "jerk", "snap", "cogging", "delay")
+EFFECTS = ("coulomb_friction", "force_offset", "asymmetric_friction", "jerk", "snap", "cogging", "delay",
+           "position_dependent_force")
+#: Degree of the Legendre expansion of a position-dependent force (constant excluded: that is the offset).
+POSITION_DEGREE = 4
 #: The published EMPS reference models (Janot, Gautier, Brunot 2019).
 PUBLISHED_EMPS = {
     "symmetric": {"M": 95.1089, "Fv": 203.5034, "Fc": 20.3935, "offset": -3.1648,
@@ -75,8 +98,11 @@ _COLUMNS_OF = {
     "snap": ("snap", "snap_p", "snap_p2"),
     "cogging": ("cogging_sin", "cogging_cos"),
     "delay": (),
+    "position_dependent_force": tuple(f"position_p{k}" for k in range(1, 5)),
 }
 _LAG1_MAX = 0.1
+_MAX_PERIODS = 1600         # cap of the cogging grid (cost: one decimation of the record per period)
+_EVIDENCE_TOP = 10          # periods of least residual at which the cogging evidence is computed
 _Q_MULTIPLES = (1, 2, 5, 10, 20)
 _MIN_EVIDENCE_SAMPLES = 100
 
@@ -185,6 +211,12 @@ def _columns(effects, period, pos, vel, acc, jerk, snap, eps=0.0, basis=(0.0, 1.
         elif e == "cogging":
             cols["cogging_sin"] = np.sin(2 * np.pi * pos / period)
             cols["cogging_cos"] = np.cos(2 * np.pi * pos / period)
+        elif e == "position_dependent_force":
+            # f(p) = sum_k c_k P_k(p), Legendre polynomials of the scaled position p in [-1, 1]
+            c0, sc = basis
+            p = (pos - c0) / sc
+            for k in range(1, POSITION_DEGREE + 1):
+                cols[f"position_p{k}"] = np.polynomial.legendre.legval(p, np.eye(POSITION_DEGREE + 1)[k])
         elif e != "delay":
             raise LpvffError(f"unknown effect '{e}'")
     return list(cols), np.column_stack(list(cols.values()))
@@ -232,6 +264,9 @@ class Model:
             out["delay"] = float(self.delay)
         if "coulomb_friction" in self.effects:
             out["coulomb_smoothing"] = float(self.eps)
+        if "position_dependent_force" in self.effects:
+            # f(y) = sum_k position_pk * P_k((y - position_center) / position_scale)
+            out["position_center"], out["position_scale"] = (float(b) for b in self.basis)
         return out
 
 
@@ -269,8 +304,11 @@ class _Prepared:
         self.u = np.asarray(record.u, float)
         self._splines = None
         self.q_fit = max(1, int(round(self.fs / 100)))
-        self.max_shift = 20                     # samples
+        # delays searched: +-20 samples, and at least +-25 ms at fast sampling
+        self.max_shift = int(min(max(20, np.ceil(0.025 / self.Ts)), 100))
         self._cache = {}
+        self.ev_rows = None                     # rows of the evidence data in use (None: all)
+        self.fit_rows = None                    # rows of the q_fit data for friction models (None: all)
 
     def shifted(self, tau: float):
         if tau == 0:
@@ -314,7 +352,10 @@ class _Prepared:
 def _fit(prep: _Prepared, effects, period, tau, q=None, eps=0.0) -> Model:
     q = q or prep.q_fit
     names, X = prep.design(effects, period, tau, q, eps)
-    theta = np.linalg.lstsq(X, prep.target(q), rcond=None)[0]
+    u = prep.target(q)
+    if prep.fit_rows is not None and q == prep.q_fit and any(e in _FRICTION for e in effects):
+        X, u = X[prep.fit_rows], u[prep.fit_rows]      # friction models: parameters from the moving samples
+    theta = np.linalg.lstsq(X, u, rcond=None)[0]
     return Model(tuple(effects), period, tau, names, theta, eps, prep.basis)
 
 
@@ -345,14 +386,17 @@ def _independent(X_new: np.ndarray, X_old: np.ndarray) -> bool:
 
 
 def _period_grid(prep: _Prepared) -> np.ndarray:
-    """Cogging periods, uniform in wavenumber with spacing 1 / (2 * stroke)."""
+    """Cogging periods, uniform in wavenumber with spacing 1 / (4 * stroke) (single-move records have
+    sidelobes about 1 / stroke apart)."""
     pos, vel = prep.signals[:2]
     stroke = float(np.ptp(pos))
     moving = np.abs(vel) > 0.05 * np.max(np.abs(vel))
     f_band = 0.8 * prep.fs / (2 * prep.q_fit)
-    p_min = max(float(np.median(np.abs(vel[moving]))) / f_band, stroke / 400)
-    k = np.arange(1 / stroke, 1 / p_min, 1 / (2 * stroke))
-    return 1 / k
+    # the shortest period whose force line is inside the fit band for the slowest tenth of the
+    # moving samples (a cogging line shows where the axis moves slowly)
+    p_min = max(float(np.quantile(np.abs(vel[moving]), 0.1)) / f_band, stroke / 1000)
+    k = np.arange(1 / stroke, 1 / p_min, 1 / (4 * stroke))
+    return 1 / k[:_MAX_PERIODS]
 
 
 def _delay_grid(prep: _Prepared) -> np.ndarray:
@@ -360,7 +404,7 @@ def _delay_grid(prep: _Prepared) -> np.ndarray:
 
 
 def _choose_q_evidence(prep: _Prepared) -> tuple[int, dict]:
-    rich = [e for e in EFFECTS if e not in ("cogging", "delay")]
+    rich = [e for e in EFFECTS if e not in ("cogging", "delay", "position_dependent_force")]
     lags = {}
     for mult in _Q_MULTIPLES:
         q = prep.q_fit * mult
@@ -395,50 +439,148 @@ def _refine(ev_of, xs, i, to_param):
 
 
 def _design(prep, effects, st, q):
-    return prep.design(effects, st["period"], st["tau"], q, st["eps"])
+    """Evidence design matrix: the q-decimated columns, rows restricted to ``prep.ev_rows``."""
+    names, X = prep.design(effects, st["period"], st["tau"], q, st["eps"])
+    return names, (X if prep.ev_rows is None else X[prep.ev_rows])
+
+
+def _ev_target(prep, q):
+    u = prep.target(q)
+    return u if prep.ev_rows is None else u[prep.ev_rows]
+
+
+#: Once a friction term is in the model, evidence data with |velocity| below this fraction of the
+#: peak velocity (the stick/creep regime, where the friction force is set by the loop and not by
+#: the velocity) are left out of the evidence.
+STICK_FRACTION = 0.02
+_FRICTION = ("coulomb_friction", "asymmetric_friction")
+
+
+def _moving_rows(prep, q):
+    vel = prep.motion(q)[1]
+    return np.abs(vel) >= STICK_FRACTION * np.max(np.abs(prep.signals[1]))
+
+
+CV_FOLDS = 5
+#: An added effect must explain at least half of the held-out residual energy (blocked CV).
+CV_MAX_RATIO = 0.5
+
+
+def _searched(candidate, st) -> dict:
+    """The searched parameter of a candidate's best trial (for the candidates table)."""
+    if candidate == "cogging" and st.get("period"):
+        return {"period": float(st["period"])}
+    if candidate == "delay":
+        return {"delay": float(st["tau"])}
+    if candidate == "coulomb_friction":
+        return {"coulomb_smoothing": float(st["eps"])}
+    return {}
+
+
+def _folds(n: int, k: int = CV_FOLDS):
+    edges = np.linspace(0, n, k + 1).astype(int)
+    for i in range(k):
+        test = np.zeros(n, bool)
+        test[edges[i]:edges[i + 1]] = True
+        yield test
+
+
+def _lsq_sse(X, u, train, test):
+    theta = np.linalg.lstsq(X[train], u[train], rcond=None)[0]
+    r = u[test] - X[test] @ theta
+    return float(r @ r), float(np.sum((u[train] - X[train] @ theta) ** 2))
+
+
+def _cv_sse(designs, u) -> float:
+    """Blocked cross-validation: for each of ``CV_FOLDS`` contiguous blocks, the design (among
+    ``designs``, the grid of a searched parameter) with the least training residual is fitted on
+    the other blocks and its residual energy on the held-out block is summed."""
+    total = 0.0
+    for test in _folds(len(u)):
+        best = None
+        for X in designs:
+            held, train = _lsq_sse(X, u, ~test, test)
+            if best is None or train < best[1]:
+                best = (held, train)
+        total += best[0]
+    return total
+
+
+def _cv_refined(design_of, x0, dx, u) -> float:
+    """Blocked CV of a model with one continuous searched parameter: on each fold the parameter
+    is chosen in ``[x0 - dx, x0 + dx]`` by the training residual (bounded Brent)."""
+    cache = {}
+
+    def fold_fit(x, test):
+        if x not in cache:
+            cache[x] = design_of(x)
+        return _lsq_sse(cache[x], u, ~test, test)
+
+    total = 0.0
+    for test in _folds(len(u)):
+        sol = optimize.minimize_scalar(lambda x: fold_fit(x, test)[1], bounds=(x0 - dx, x0 + dx),
+                                       method="bounded", options={"xatol": dx * 1e-3, "maxiter": 25})
+        total += fold_fit(float(sol.x), test)[0]
+    return total
 
 
 def _score(prep, effects, st, q_ev, base_ev, candidate):
     """Best evidence gain of ``candidate`` added to the model ``effects`` with settings ``st``
-    (period, tau, eps); returns (gain, search penalty, new settings)."""
-    u = prep.target(q_ev)
+    (period, tau, eps); returns (gain, search penalty, new settings, cross-validation ratio):
+    the ratio is the blocked-CV residual energy with the candidate (its searched parameter
+    chosen on the training blocks) over that without it."""
+    u = _ev_target(prep, q_ev)
+    X0 = _design(prep, effects, st, q_ev)[1]
+    cv0 = _cv_sse([X0], u)
     if candidate == "cogging":
         grid = _period_grid(prep)
         if grid.size == 0:
-            return -np.inf, 0.0, st
-        X0 = _design(prep, effects, st, q_ev)[1]
+            return -np.inf, 0.0, st, np.inf
         pos = prep.shifted(st["tau"])[0]
 
-        def ev_of(P):
+        def design_of(P):
             Xc = prep._decimate(np.column_stack([np.sin(2 * np.pi * pos / P), np.cos(2 * np.pi * pos / P)]), q_ev)
-            return log_evidence(np.hstack([X0, Xc]), u)
+            if prep.ev_rows is not None:
+                Xc = Xc[prep.ev_rows]
+            return np.hstack([X0, Xc])
 
-        evs = np.array([ev_of(P) for P in grid])
-        P_best, ev_best = _refine(ev_of, 1 / grid, int(np.argmax(evs)), lambda k: 1 / k)
-        return ev_best - base_ev, float(np.log(grid.size)), dict(st, period=P_best)
+        designs = [design_of(P) for P in grid]
+        # the evidence (an iterative optimisation) only at the periods with the least residual
+        sse = np.array([np.sum((u - X @ np.linalg.lstsq(X, u, rcond=None)[0]) ** 2) for X in designs])
+        top = np.argsort(sse)[:_EVIDENCE_TOP]
+        evs = np.full(grid.size, -np.inf)
+        evs[top] = [log_evidence(designs[i], u) for i in top]
+        P_best, ev_best = _refine(lambda P: log_evidence(design_of(P), u), 1 / grid, int(np.argmax(evs)),
+                                  lambda k: 1 / k)
+        # cross-validation: on each fold the period is refined near the best grid period by the
+        # training residual (the grid is too coarse to keep the phase over held-out positions)
+        dk = abs(1 / grid[0] - 1 / grid[1]) if grid.size > 1 else 0.5 / float(np.ptp(pos))
+        cv1 = _cv_refined(lambda k: design_of(1 / k), 1 / P_best, dk, u)
+        return ev_best - base_ev, float(np.log(grid.size)), dict(st, period=P_best), cv1 / cv0
     if candidate == "delay":
         grid = _delay_grid(prep)
-
-        def ev_of(d):
-            return log_evidence(_design(prep, effects, dict(st, tau=float(d)), q_ev)[1], u)
-
-        evs = np.array([ev_of(d) for d in grid])
-        d_best, ev_best = _refine(ev_of, grid, int(np.argmax(evs)), lambda x: x)
-        return ev_best - base_ev, float(np.log(grid.size)), dict(st, tau=float(d_best))
-    names, X0 = _design(prep, effects, st, q_ev)
+        designs = [_design(prep, effects, dict(st, tau=float(d)), q_ev)[1] for d in grid]
+        evs = np.array([log_evidence(X, u) for X in designs])
+        d_best, ev_best = _refine(lambda d: log_evidence(_design(prep, effects, dict(st, tau=float(d)), q_ev)[1], u),
+                                  grid, int(np.argmax(evs)), lambda x: x)
+        cv1 = _cv_refined(lambda d: _design(prep, effects, dict(st, tau=float(d)), q_ev)[1], d_best, prep.Ts, u)
+        return ev_best - base_ev, float(np.log(grid.size)), dict(st, tau=float(d_best)), cv1 / cv0
     trials = [st]
     if candidate == "coulomb_friction":
         vmax = float(np.max(np.abs(prep.signals[1])))
         trials = [dict(st, eps=e * vmax) for e in _EPS_GRID]
     best = (-np.inf, st)
+    designs = []
     for trial in trials:
         X1 = _design(prep, list(effects) + [candidate], trial, q_ev)[1]
-        if not _independent(X1[:, len(names):], X0):
+        if not _independent(X1[:, X0.shape[1]:], X0):
             continue
+        designs.append(X1)
         ev = log_evidence(X1, u)
         if ev > best[0]:
             best = (ev, trial)
-    return best[0] - base_ev, float(np.log(len(trials))), best[1]
+    ratio = _cv_sse(designs, u) / cv0 if designs else np.inf
+    return best[0] - base_ev, float(np.log(len(trials))), best[1], ratio
 
 
 # --------------------------------------------------------------------------
@@ -481,6 +623,7 @@ class DiagnosisResult:
             "final_parameters": self.final.parameters(),
             "settings": {"lowpass_cutoff_hz": self.cutoff, "q_fit": self.q_fit,
                          "q_evidence": self.q_evidence, "threshold_nats": THRESHOLD,
+                         "cv_folds": CV_FOLDS, "cv_max_ratio": CV_MAX_RATIO, "stick_fraction": STICK_FRACTION,
                          "lag1_by_q": {str(k): v for k, v in self.lag1.items()}},
             "candidates": self.candidates,
         }
@@ -626,20 +769,34 @@ def diagnose(record: Record, validation: Record | None = None, *, threshold: flo
     for _ in range(max_steps):
         base_ev = log_evidence(_design(prep, current, st, q_ev)[1], u_ev)
         scores = {c: _score(prep, current, st, q_ev, base_ev, c) for c in candidates if c not in current}
-        table.append({c: {"gain": float(sc[0]) if np.isfinite(sc[0]) else None, "penalty": sc[1]}
+        table.append({c: {"gain": float(sc[0]) if np.isfinite(sc[0]) else None, "penalty": sc[1],
+                          "cv_ratio": float(sc[3]) if np.isfinite(sc[3]) else None,
+                          **_searched(c, sc[2])}
                       for c, sc in scores.items()})
         if not scores:
             break
-        best = max(scores, key=lambda c: scores[c][0] - scores[c][1])
-        gain, penalty, st_new = scores[best]
-        if not np.isfinite(gain) or gain - penalty <= threshold:
+        # candidates that pass the evidence threshold, best first; the first one that also lowers
+        # the held-out (blocked cross-validation) residual is added
+        ranked = sorted((c for c in scores if np.isfinite(scores[c][0]) and scores[c][0] - scores[c][1] > threshold),
+                        key=lambda c: scores[c][0] - scores[c][1], reverse=True)
+        passing = [c for c in ranked if scores[c][3] <= CV_MAX_RATIO]
+        if not passing:
             break
+        best = passing[0]
+        gain, penalty, st_new, cv_ratio = scores[best]
         current = current + [best]
         st = st_new
+        if best in _FRICTION and prep.ev_rows is None:
+            rows = _moving_rows(prep, q_ev)
+            if rows.sum() >= max(_MIN_EVIDENCE_SAMPLES // 2, 10 * CV_FOLDS):   # else: too little motion to exclude rest
+                prep.ev_rows = rows
+                prep.fit_rows = _moving_rows(prep, prep.q_fit)
+                u_ev = _ev_target(prep, q_ev)
         model = _fit(prep, current, st["period"], st["tau"], eps=st["eps"])
         history.append((list(current), dict(st)))
         m = _metrics(prep, model)
         steps.append({"effect": best, "evidence": float(gain), "search_penalty": penalty,
+                      "cv_ratio": float(cv_ratio),
                       "parameters": model.parameters(), "rms": m["rms"],
                       "relative_error": m["relative_error"]})
     after = _metrics(prep, model)
@@ -732,3 +889,103 @@ def plot_tracking(t, errors: dict, path=None):
     if path is not None:
         fig.savefig(path, dpi=110, format="png")
     return fig
+
+
+# --------------------------------------------------------------------------
+# robustness sweep (simulated plant, settings the identification is not told)
+# --------------------------------------------------------------------------
+
+
+def _sweep_cases():
+    """(name, Ts, waypoints, bounds (v, a, j, d), noise std, effect spec, expected first effect)."""
+    B0, B1 = (0.5, 1, 4, 16), (0.3, 2, 10, 100)
+    two, one, five = [0.2, 0.8, 0.3], [0.2, 0.8], [0.1, 0.9, 0.4, 0.6, 0.2]
+    return [
+        ("clean, noise 0", 2e-3, two, B0, 0, {}, "none"),
+        ("clean, noise 1e-8", 2e-3, two, B0, 1e-8, {}, "none"),
+        ("clean, noise 1e-7", 2e-3, two, B0, 1e-7, {}, "none"),
+        ("clean, noise 1e-6", 2e-3, two, B0, 1e-6, {}, "none"),
+        ("clean, noise 0, Ts 1 ms", 1e-3, two, B0, 0, {}, "none"),
+        ("clean, noise 1e-7, Ts 1 ms", 1e-3, two, B0, 1e-7, {}, "none"),
+        ("clean, noise 1e-7, Ts 0.5 ms, 1 move", 5e-4, one, B0, 1e-7, {}, "none"),
+        ("clean, noise 1e-7, 1 move", 2e-3, one, B0, 1e-7, {}, "none"),
+        ("clean, noise 1e-7, Ts 1 ms, 4 moves", 1e-3, five, B1, 1e-7, {}, "none"),
+        ("clean, noise 1e-6, Ts 1 ms, 4 moves", 1e-3, five, B1, 1e-6, {}, "none"),
+        ("clean, noise 1e-8, Ts 0.5 ms, 1 move", 5e-4, one, B0, 1e-8, {}, "none"),
+        ("Coulomb 0.05 N", 2e-3, two, B0, 1e-7, {"coulomb": 0.05}, "coulomb_friction"),
+        ("Coulomb 0.05 N, noise 1e-6", 2e-3, two, B0, 1e-6, {"coulomb": 0.05}, "coulomb_friction"),
+        ("Coulomb 2 N, Ts 1 ms", 1e-3, two, B0, 1e-7, {"coulomb": 2.0}, "coulomb_friction"),
+        ("Coulomb 0.3 N, Ts 1 ms, 4 moves, noise 1e-6", 1e-3, five, B1, 1e-6, {"coulomb": 0.3}, "coulomb_friction"),
+        ("Coulomb 0.5 N, Ts 1 ms, 1 move", 1e-3, one, B0, 1e-7, {"coulomb": 0.5}, "coulomb_friction"),
+        ("Coulomb 0.3 N, sign (stick)", 2e-3, two, B0, 1e-7, {"coulomb_sign": 0.3}, "coulomb_friction"),
+        ("Coulomb 1 N, Ts 0.5 ms, noise 1e-8", 5e-4, two, B0, 1e-8, {"coulomb": 1.0}, "coulomb_friction"),
+        ("offset 0.05 N", 2e-3, two, B0, 1e-7, {"offset": 0.05}, "force_offset"),
+        ("offset 0.05 N, noise 1e-6", 2e-3, two, B0, 1e-6, {"offset": 0.05}, "force_offset"),
+        ("offset 1 N, Ts 1 ms, 1 move", 1e-3, one, B0, 1e-7, {"offset": 1.0}, "force_offset"),
+        ("offset 0.3 N, Ts 1 ms, 4 moves, noise 0", 1e-3, five, B1, 0, {"offset": 0.3}, "force_offset"),
+        ("cogging 0.05 N / 5 mm, Ts 1 ms", 1e-3, two, B0, 1e-7, {"cogging": (0.05, 0.005)}, "cogging"),
+        ("cogging 0.5 N / 100 mm", 2e-3, two, B0, 1e-7, {"cogging": (0.5, 0.1)}, "cogging"),
+        ("cogging 0.2 N / 20 mm, Ts 1 ms, 4 moves, noise 1e-8", 1e-3, five, B1, 1e-8,
+         {"cogging": (0.2, 0.02)}, "cogging"),
+        ("cogging 0.05 N / 100 mm, noise 1e-6", 2e-3, two, B0, 1e-6, {"cogging": (0.05, 0.1)}, "cogging"),
+        ("cogging 0.1 N / 10 mm on the load, 1 move", 2e-3, one, B0, 1e-7, {"cogging_load": (0.1, 0.01)}, "cogging"),
+        ("cogging 0.3 N / 50 mm, Ts 0.5 ms", 5e-4, two, B0, 1e-7, {"cogging": (0.3, 0.05)}, "cogging"),
+        ("delay 1 ms, Ts 1 ms", 1e-3, two, B0, 1e-7, {"delay": 1e-3}, "delay"),
+        ("delay 1 ms, Ts 2 ms", 2e-3, two, B0, 1e-7, {"delay": 1e-3}, "delay"),
+        ("delay 4 ms", 2e-3, two, B0, 1e-7, {"delay": 4e-3}, "delay"),
+        ("delay 2 ms, 4 moves, noise 1e-6", 2e-3, five, B1, 1e-6, {"delay": 2e-3}, "delay"),
+        ("delay 6 ms, Ts 0.5 ms, 1 move, noise 1e-8", 5e-4, one, B0, 1e-8, {"delay": 6e-3}, "delay"),
+        ("delay 10 ms, Ts 1 ms, 1 move", 1e-3, one, B0, 1e-7, {"delay": 10e-3}, "delay"),
+    ]
+
+
+def _sweep_disturbance(spec):
+    """Force on mass 1 ``f(t, x)`` (x = [x1, x2, v1, v2]) and the input delay of an effect spec."""
+    kw = {}
+    for key, val in spec.items():
+        if key == "coulomb":
+            kw["disturbance"] = lambda t, x, F=val: -F * np.tanh(x[2] / 1e-3)
+        elif key == "coulomb_sign":
+            kw["disturbance"] = lambda t, x, F=val: -F * np.sign(x[2])
+        elif key == "offset":
+            kw["disturbance"] = lambda t, x, F=val: F * np.ones(x.shape[1])
+        elif key == "cogging":
+            kw["disturbance"] = lambda t, x, A=val[0], P=val[1]: A * np.sin(2 * np.pi * x[0] / P)
+        elif key == "cogging_load":
+            kw["disturbance"] = lambda t, x, A=val[0], P=val[1]: A * np.sin(2 * np.pi * x[1] / P)
+        elif key == "delay":
+            kw["input_delay"] = val
+    return kw
+
+
+def robustness_sweep(names=None, seed: int = 11, closed_loop: bool = True):
+    """Simulate each case of the robustness sweep (feedback only; RK4 with 2-4 substeps),
+    diagnose it, and return rows ``{case, expected, effects, parameter, rel_before, rel_after}``;
+    with ``closed_loop`` also the RMS tracking error of the same plant (same noise) with the
+    baseline and with the diagnosed feedforward (``tracking_before``, ``tracking_after``)."""
+    from lpvff.simulation import simulate
+    from lpvff.trajectory import Bounds, multi_move
+
+    rows = []
+    for name, Ts, wp, b, sigma, spec, expected in _sweep_cases():
+        if names is not None and name not in names:
+            continue
+        traj = multi_move(wp, Bounds(*b), Ts=Ts, dwell=0.2)
+        n = int(round(traj.duration / Ts)) + 1
+        noise = sigma * np.random.default_rng(seed).standard_normal(n)
+        kw = dict(Ts=Ts, substeps=2 if Ts < 2e-3 else 4, noise=noise, **_sweep_disturbance(spec))
+        data = simulate(traj, **kw)
+        result = diagnose(Record(**data.as_columns()))
+        out = result.to_dict()
+        par = out["steps"][0]["parameters"] if out["steps"] else {}
+        text = {"coulomb_friction": lambda: f"Fc = {par['coulomb']:.3g} N",
+                "force_offset": lambda: f"offset = {par['offset']:.3g} N",
+                "cogging": lambda: f"P = {1e3 * par['period']:.4g} mm, A = {par['cogging_amplitude']:.3g} N",
+                "delay": lambda: f"tau = {1e3 * par['delay']:.4g} ms"}.get(out["effect"], lambda: "")()
+        rows.append({"case": name, "expected": expected, "effects": out["effects"], "parameter": text,
+                     "rel_before": out["relative_error_before"], "rel_after": out["relative_error_after"]})
+        if closed_loop:
+            before, after = result.simulation_feedforwards()
+            rows[-1]["tracking_before"] = simulate(traj, before, **kw).rms_error()
+            rows[-1]["tracking_after"] = simulate(traj, after, **kw).rms_error()
+    return rows

@@ -12,7 +12,7 @@ from lpvff.simulation import simulate
 from lpvff.trajectory import Bounds, multi_move
 
 TS = 2e-3
-FC, F0, A_COG, P_COG, DELAY = 0.3, 0.2, 0.2, 0.05, 4e-3
+FC, F0, A_COG, P_COG, DELAY, K_POS = 0.3, 0.2, 0.2, 0.05, 4e-3, 1.0
 
 
 # ---------------------------------------------------------------- evidence
@@ -102,10 +102,14 @@ CASES = {
     "clean": lambda noise: {},
     "noisy": lambda noise: {"noise": noise},
     "coulomb": lambda noise: {"noise": noise, "disturbance": lambda t, x: -FC * np.tanh(x[2] / 1e-3)},
+    # friction with a true sign: the motor mass sticks at rest
+    "stick": lambda noise: {"noise": noise, "disturbance": lambda t, x: -FC * np.sign(x[2])},
     "offset": lambda noise: {"noise": noise, "disturbance": lambda t, x: F0 * np.ones(x.shape[1])},
     "cogging": lambda noise: {"noise": noise,
                               "disturbance": lambda t, x: A_COG * np.sin(2 * np.pi * x[0] / P_COG)},
     "delay": lambda noise: {"noise": noise, "input_delay": DELAY},
+    # a position-dependent force (a spring to 0.5 m, as from a cable carrier): smooth, not periodic
+    "position": lambda noise: {"noise": noise, "disturbance": lambda t, x: -K_POS * (x[0] - 0.5)},
 }
 
 
@@ -117,16 +121,36 @@ def runs(trajectory, noise):
     def get(name):
         if name not in cache:
             kw = CASES[name](noise)
-            data = simulate(trajectory, Ts=TS, substeps=8, **kw)
+            data = simulate(trajectory, Ts=TS, substeps=2, **kw)
             cache[name] = (kw, Record(**data.as_columns()))
         return cache[name]
     return get
 
 
+def closed_loop_ratio(trajectory, kw, result):
+    """RMS tracking error with the baseline feedforward over that with the diagnosed one."""
+    before, after = result.simulation_feedforwards()
+    e_before = simulate(trajectory, before, Ts=TS, substeps=2, **kw).rms_error()
+    e_after = simulate(trajectory, after, Ts=TS, substeps=2, **kw).rms_error()
+    return e_before / e_after
+
+
+@pytest.fixture(scope="module")
+def diagnosed(runs):
+    """Each case diagnosed once."""
+    cache = {}
+
+    def get(name):
+        if name not in cache:
+            kw, record = runs(name)
+            cache[name] = (kw, record, D.diagnose(record))
+        return cache[name]
+    return get
+
+
 @pytest.mark.parametrize("name", ["clean", "noisy"])
-def test_no_effect_reported_without_one(runs, name):
-    _, record = runs(name)
-    result = D.diagnose(record)
+def test_no_effect_reported_without_one(diagnosed, name):
+    _, _, result = diagnosed(name)
     out = result.to_dict()
     assert out["effect"] == "none" and out["effects"] == [] and out["steps"] == []
     # the rigid-body parameters of the plant: m1 + m2 = 1.5 kg, c = 1e-4 (negligible)
@@ -134,43 +158,69 @@ def test_no_effect_reported_without_one(runs, name):
     assert out["rms_after"] == out["rms_before"]
 
 
-def test_force_offset(runs):
-    _, record = runs("offset")
-    out = D.diagnose(record, max_steps=1).to_dict()
+def test_no_effect_means_unchanged_tracking(diagnosed, trajectory):
+    """Without a discovery the 'after' feedforward is the baseline one: identical closed loop."""
+    kw, _, result = diagnosed("noisy")
+    assert closed_loop_ratio(trajectory, kw, result) == pytest.approx(1.0, abs=1e-12)
+
+
+@pytest.mark.parametrize("Ts", [1e-3, 5e-4])
+def test_no_false_discovery_at_other_sample_times(Ts):
+    """Faster sampling of the same noisy clean plant (a single move): still 'none'."""
+    traj = multi_move([0.2, 0.8], Bounds(0.5, 1, 4, 16), Ts=Ts, dwell=0.2)
+    n = int(round(traj.duration / Ts)) + 1
+    data = simulate(traj, Ts=Ts, substeps=2, noise=1e-7 * np.random.default_rng(11).standard_normal(n))
+    assert D.diagnose(Record(**data.as_columns())).to_dict()["effects"] == []
+
+
+def test_force_offset(diagnosed, trajectory):
+    kw, _, result = diagnosed("offset")
+    out = result.to_dict()
     assert out["effect"] == "force_offset"
+    assert set(out["effects"]) <= {"force_offset", "snap"}
     # the disturbance pushes with +F0, so the inverse model needs -F0
     assert out["steps"][0]["parameters"]["offset"] == pytest.approx(-F0, rel=0.02)
+    assert closed_loop_ratio(trajectory, kw, result) >= 3
 
 
-def test_delay(runs):
-    _, record = runs("delay")
-    out = D.diagnose(record, max_steps=1).to_dict()
+def test_delay(diagnosed, trajectory):
+    kw, _, result = diagnosed("delay")
+    out = result.to_dict()
     assert out["effect"] == "delay"
+    assert set(out["effects"]) <= {"delay", "snap"}
     assert out["steps"][0]["parameters"]["delay"] == pytest.approx(DELAY, abs=0.1 * TS)
+    # the feedforward from the diagnosed model is advanced by the delay (Taylor shift)
+    assert closed_loop_ratio(trajectory, kw, result) >= 3
 
 
-def closed_loop_ratio(trajectory, kw, result):
-    before, after = result.simulation_feedforwards()
-    e_before = simulate(trajectory, before, Ts=TS, substeps=8, **kw).rms_error()
-    e_after = simulate(trajectory, after, Ts=TS, substeps=8, **kw).rms_error()
-    return e_before / e_after
-
-
-def test_coulomb_friction_found_first_and_compensated(runs, trajectory):
-    kw, record = runs("coulomb")
-    result = D.diagnose(record, max_steps=1)
+def test_coulomb_friction_found_first_and_compensated(diagnosed, trajectory):
+    """The plant's friction acts on the motor velocity and creeps at rest; the model's acts on
+    the measured velocity. The mismatch must not be reported as further effects (jerk, delay)."""
+    kw, _, result = diagnosed("coulomb")
     out = result.to_dict()
     assert out["effect"] == "coulomb_friction"
-    assert out["steps"][0]["parameters"]["coulomb"] == pytest.approx(FC, rel=0.1)
+    assert set(out["effects"]) <= {"coulomb_friction", "snap"}
+    assert out["steps"][0]["parameters"]["coulomb"] == pytest.approx(FC, rel=0.03)
     assert out["relative_error_after"] < out["relative_error_before"] / 3
     assert closed_loop_ratio(trajectory, kw, result) >= 3
 
 
-def test_cogging_found_with_its_period_and_compensated(runs, trajectory):
-    kw, record = runs("cogging")
-    result = D.diagnose(record)
+def test_sticking_friction_found_with_its_level(diagnosed, trajectory):
+    """sign(v1) friction: the force at rest is set by the stick, not by the velocity; with the rest
+    samples excluded once friction is in the model, the level is still found (fit on moving samples)."""
+    kw, _, result = diagnosed("stick")
     out = result.to_dict()
-    assert out["effects"] == ["cogging"]
+    assert out["effect"] == "coulomb_friction"
+    assert set(out["effects"]) <= {"coulomb_friction", "snap"}
+    assert out["steps"][0]["parameters"]["coulomb"] == pytest.approx(FC, rel=0.03)
+    assert closed_loop_ratio(trajectory, kw, result) >= 3
+
+
+def test_cogging_found_with_its_period_and_compensated(diagnosed, trajectory):
+    kw, record, result = diagnosed("cogging")
+    out = result.to_dict()
+    assert out["effect"] == "cogging"
+    assert set(out["effects"]) <= {"cogging", "snap"}
     p = out["steps"][0]["parameters"]
     assert p["period"] == pytest.approx(P_COG, rel=2e-3)
     assert p["cogging_amplitude"] == pytest.approx(A_COG, rel=0.05)
@@ -182,6 +232,20 @@ def test_cogging_found_with_its_period_and_compensated(runs, trajectory):
     exact = result.final.force_from_derivatives(R)
     inner = slice(50, -50)
     assert np.max(np.abs(u_after - exact)[inner]) < 0.02 * np.max(np.abs(exact))
+
+
+def test_position_dependent_force_found_and_compensated(diagnosed, trajectory):
+    """A spring force -K (x - 0.5): found as a position-dependent force (Legendre expansion in
+    the measured position); the fitted function has slope +K (the inverse model supplies it)."""
+    kw, record, result = diagnosed("position")
+    out = result.to_dict()
+    assert out["effect"] == "position_dependent_force"
+    assert set(out["effects"]) <= {"position_dependent_force", "force_offset", "snap"}
+    p = result.final.parameters()
+    # d/dy of sum_k c_k P_k((y - c) / s) at the centre: P_1' = 1, P_3'(0) = -3/2 (P_2', P_4' vanish)
+    slope = (p["position_p1"] - 1.5 * p["position_p3"]) / p["position_scale"]
+    assert slope == pytest.approx(K_POS, rel=0.02)
+    assert closed_loop_ratio(trajectory, kw, result) >= 3
 
 
 # ---------------------------------------------------------------- EMPS (measured data)
