@@ -2,8 +2,8 @@
 
     python benchmarks/notebook_times.py          # writes book/notebook_times.json
 
-Each notebook runs in a fresh kernel on a temporary copy (the stored outputs in
-book/ are not touched), from the book/ folder as working directory, the way
+Each notebook runs in a fresh kernel in a temporary copy of the repository (the stored
+outputs in book/ are not touched), from the book/ folder as working directory, the way
 nbval runs them.  The appendix "Reproducibility" shows the table.
 """
 from __future__ import annotations
@@ -34,9 +34,12 @@ def chapters() -> list[Path]:
 def time_notebook(path: Path) -> float:
     nb = nbformat.read(path, as_version=4)
     with tempfile.TemporaryDirectory() as tmp:
-        # figures are written relative to book/: run in a copy of book/ so nothing is overwritten
-        work = Path(tmp) / "book"
-        shutil.copytree(BOOK, work, ignore=shutil.ignore_patterns("_build", "*.ipynb_checkpoints"))
+        # figures are written relative to book/: run in a copy of the repository so nothing is
+        # overwritten (chapters also read ../benchmarks and ../_toc.yml)
+        repo = Path(tmp) / "repo"
+        shutil.copytree(ROOT, repo, ignore=shutil.ignore_patterns("_build", ".git", "*.ipynb_checkpoints",
+                                                                  "__pycache__", ".pytest_cache"))
+        work = repo / "book"
         client = NotebookClient(nb, timeout=900, kernel_name="python3", resources={"metadata": {"path": str(work)}})
         start = time.perf_counter()
         client.execute()
