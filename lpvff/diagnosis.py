@@ -841,9 +841,13 @@ _EMPS_FILES = {"estimation": "DATA_EMPS.mat", "validation": "DATA_EMPS_PULSES.ma
 
 
 def emps_paths(directory: str | None = None) -> dict:
-    """Paths of the two EMPS files: ``directory``, ``$LPVFF_EMPS_DIR``, /work/shared/data/emps,
-    or the ``nonlinear_benchmarks`` package's download."""
-    candidates = [directory, os.environ.get("LPVFF_EMPS_DIR"), "/work/shared/data/emps"]
+    """Paths of the two EMPS files: ``directory``, ``$LPVFF_EMPS_DIR``, ``../shared/data/emps`` beside
+    the repository, the ``nonlinear_benchmarks`` cache (``~/.nonlinear_benchmarks/EMPS``), or that
+    package's download."""
+    beside = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "..", "shared", "data", "emps")
+    cache = os.path.join(os.path.expanduser("~"), ".nonlinear_benchmarks", "EMPS")
+    candidates = [directory, os.environ.get("LPVFF_EMPS_DIR"), os.path.normpath(beside),
+                  "/work/shared/data/emps", cache]
     for d in candidates:
         if d and all(os.path.exists(os.path.join(d, f)) for f in _EMPS_FILES.values()):
             return {k: os.path.join(d, f) for k, f in _EMPS_FILES.items()}
