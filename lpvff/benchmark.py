@@ -79,9 +79,7 @@ class BenchmarkSettings:
         before = n_rest // 2
         after = n_rest - before
         t0 = before * self.Ts
-        move = point_to_point(self.rho_end - self.rho_start, self.bounds, Ts=self.Ts,
-                              start=self.rho_start, t0=t0)
-        breaks = np.concatenate([[0.0], move.breaks, [move.breaks[-1] + after * self.Ts]])
+        breaks = np.concatenate([[0.0], t0 + move.breaks, [t0 + move.breaks[-1] + after * self.Ts]])
         snap = np.concatenate([[0.0], move.snap, [0.0]])
         durations = np.concatenate([[t0], np.diff(move.breaks) if move.durations is None else move.durations,
                                     [after * self.Ts]])

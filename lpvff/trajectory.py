@@ -86,36 +86,28 @@ _PATTERN = (
 
 
 # ----------------------------------------------------------------------------- input
-def _check_positive(name: str, value) -> float:
+def _number(what: str, value, positive: bool) -> float:
+    """``value`` as a float, or ValueError naming ``what`` and the requirement."""
+    kind = "a positive finite number" if positive else "a finite number"
     try:
         x = float(value)
     except (TypeError, ValueError):
-        raise ValueError(f"{name} must be a positive finite number, got {value!r}") from None
-    if not (math.isfinite(x) and x > 0):
-        raise ValueError(f"{name} must be a positive finite number, got {value!r}")
+        raise ValueError(f"{what} must be {kind}, got {value!r}") from None
+    if not (math.isfinite(x) and (x > 0 or not positive)):
+        raise ValueError(f"{what} must be {kind}, got {value!r}")
     return x
+
+
+def _check_positive(name: str, value) -> float:
+    return _number(name, value, positive=True)
 
 
 def _check_finite(name: str, value) -> float:
-    try:
-        x = float(value)
-    except (TypeError, ValueError):
-        raise ValueError(f"{name} must be a finite number, got {value!r}") from None
-    if not math.isfinite(x):
-        raise ValueError(f"{name} must be a finite number, got {value!r}")
-    return x
+    return _number(name, value, positive=False)
 
 
 def _check_Ts(Ts) -> float | None:
-    if Ts is None:
-        return None
-    try:
-        x = float(Ts)
-    except (TypeError, ValueError):
-        raise ValueError(f"sample time Ts must be a positive finite number or None, got {Ts!r}") from None
-    if not (math.isfinite(x) and x > 0):
-        raise ValueError(f"sample time Ts must be a positive finite number or None, got {Ts!r}")
-    return x
+    return None if Ts is None else _number("sample time Ts", Ts, positive=True)
 
 
 @dataclass(frozen=True)
