@@ -494,6 +494,29 @@ class KernelEstimator:
         prior = np.array([k(np.array([x]), dx=derivative, dy=derivative)[0, 0] for x in rho_star])
         return m * unit, np.sqrt(np.maximum(prior - quad, 0)) * unit
 
+    def predict_for(self, w, name: str, rho_star) -> np.ndarray:
+        """Posterior mean of ``theta_name`` had the data been ``w``: same regressors and hyperparameters.
+
+        The posterior mean is linear in ``w``; this applies the fitted smoother to another
+        target (weight-space features only, i.e. the scalable solver or constant kernels).
+        With a noise-free target ``w = sum_i theta_i phi_i`` built from the true parameters
+        it isolates the bias that the prior (regularisation) alone causes (book chapter 6).
+        """
+        if not self.all_weights_:
+            raise ValueError("predict_for needs weight-space features (solver='scalable')")
+        w = np.asarray(w, dtype=float) / self.w_scale_
+        if w.shape != (self.N_,):
+            raise ValueError(f"w must have the {self.N_} samples of the fit, got shape {w.shape}")
+        kernels, sn2 = self._unpack(self._theta())
+        s, _ = self._prior_weights(kernels, False)
+        # (H^T H + sn2 S^-1) a = H^T w, by least squares on the stacked system (no squaring)
+        A = np.vstack([self.H_, np.diag(np.sqrt(sn2 / s))])
+        a = np.linalg.lstsq(A, np.concatenate([w, np.zeros(self.P_)]), rcond=None)[0]
+        b = self._block(name)
+        rho_star = np.atleast_1d(np.asarray(rho_star, dtype=float))
+        F = np.ones((rho_star.size, 1)) if b.basis is None else b.basis(rho_star)
+        return F @ a[b.columns] * self.w_scale_ / b.scale
+
     def predict_data(self) -> np.ndarray:
         """Fitted normalised w at the data points."""
         out = np.zeros(self.N_)

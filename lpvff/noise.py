@@ -159,7 +159,8 @@ def _fit(rho, reg, w, *, solver, kernels, n_restarts, random_state, rho_range=No
 
 
 def identify_lowpass(t, u, y, rho, *, cutoff: float | None = None, sigma: float | None = None,
-                     decimate: bool = True, spacing: float = 1.0, w=None, order: int = 4, solver: str = "scalable",
+                     decimate: bool = True, spacing: float = 1.0, edge: float = 1.0, w=None, order: int = 4,
+                     solver: str = "scalable",
                      kernels: dict | None = None, n_restarts: int = 2, random_state: int = 0
                      ) -> IdentifiedFeedforward:
     """Identify with ``w`` and ``y`` filtered by the same zero-phase low-pass, then decimated.
@@ -201,9 +202,13 @@ def identify_lowpass(t, u, y, rho, *, cutoff: float | None = None, sigma: float 
         raise DataError(f"cutoff {cutoff:g} Hz must lie between 0 and the Nyquist frequency {0.5 / Ts:g} Hz")
     wf, reg = lowpass_regressors(t, y, w, cutoff, order)
     q = max(1, int(round(spacing * _decimation(Ts, cutoff)))) if decimate else 1
-    q = min(q, max(1, (t.size - 2) // MIN_FIT_SAMPLES))   # short record: keep enough samples
-    # drop the stencil's one-sided end samples, then keep every q-th
-    keep = np.arange(1, t.size - 1)[::q]
+    # drop the filter's edge transients (``edge`` periods of the cutoff at each end, where
+    # filtering does not commute with the integral and the derivative of the regressors;
+    # a record that starts and ends at rest loses no information), then keep every q-th
+    trim = max(1, int(np.ceil(edge / (cutoff * Ts))))
+    trim = min(trim, max(1, (t.size - 2 * MIN_FIT_SAMPLES) // 2))
+    q = min(q, max(1, (t.size - 2 * trim) // MIN_FIT_SAMPLES))   # short record: keep enough samples
+    keep = np.arange(trim, t.size - trim)[::q]
     model = _fit(rho[keep], {k: v[keep] for k, v in reg.items()}, wf[keep], solver=solver,
                  kernels=kernels, n_restarts=n_restarts, random_state=random_state,
                  rho_range=(float(rho.min()), float(rho.max())))
@@ -226,6 +231,37 @@ def identify_filtered_output(t, u, y, rho, *, cutoff: float | None = None, sigma
     model.cutoff, model.decimation = float(cutoff), 1
     model.sample_index = np.arange(t.size)
     return model
+
+
+# -------------------------------------------------------- where a bias comes from
+def clean_target(model, plant=None) -> np.ndarray:
+    """The fitted samples' ``w`` had the record been explained exactly by the true parameters.
+
+    ``sum_i theta_i(rho) phi_i`` over the paper's three terms with the regressors the
+    model was fitted to (so with their noise, filtering and decimation) and the true
+    ``theta_i`` of ``plant`` (default: the benchmark's).
+    """
+    from .plant import TwoMassSpringDamper
+    plant = plant or TwoMassSpringDamper()
+    est = model.estimator
+    th = plant.theta(est.rho_)
+    return sum(th[k] * np.asarray(model.regressors[k], dtype=float) for k in ("velocity", "acceleration", "snap"))
+
+
+def prior_bias(model, rho, plant=None) -> np.ndarray:
+    """Relative error of theta_snap on ``rho`` that the prior alone causes, at the model's hyperparameters.
+
+    The posterior mean is linear in ``w``: applied to :func:`clean_target` (no
+    equation error at all) it differs from the truth only by the regularisation
+    (smoothing) bias of the Gaussian-process prior.  The rest of the estimate's
+    bias is the noise's: errors in the variables and closed-loop correlation
+    (Remarks 7 and 8).
+    """
+    from .plant import TwoMassSpringDamper
+    plant = plant or TwoMassSpringDamper()
+    rho = np.asarray(rho, dtype=float)
+    mean = model.estimator.predict_for(clean_target(model, plant), "snap", rho)
+    return mean / plant.theta_snap(rho) - 1
 
 
 # ------------------------------------------------------------ repeated periods
@@ -293,6 +329,7 @@ class NoiseStudy:
                     theta3_max_error=float(np.max(np.abs(rel))),
                     theta3_median_error=float(np.median(np.max(np.abs(rel), axis=1))),
                     theta3_bias=float(np.max(np.abs(rel.mean(axis=0)))),
+                    theta3_prior_bias=float(np.max(np.abs(e["prior_bias"].mean(axis=0)))),
                     theta3_spread=float(np.max(rel.std(axis=0))) if rel.shape[0] > 1 else float("nan"),
                     acceleration_max_error=float(np.max(np.abs(e["acceleration"] / self.theta_acceleration - 1))),
                     coverage=float(inside.mean()),
@@ -300,6 +337,41 @@ class NoiseStudy:
                     cutoff=float(np.median(e["cutoff"])) if np.all(np.isfinite(e["cutoff"])) else float("nan"),
                 ))
         return rows
+
+
+@dataclass(frozen=True)
+class IdentificationExperiment:
+    """A reference that accelerates all over the rho range: moves between equally spaced waypoints.
+
+    theta_snap(rho) is informed only where the reference accelerates (``phi_snap = y''``).
+    The benchmark's single 0.2 -> 0.8 m move accelerates near its ends only, so in the
+    cruise phase (rho about 0.4 - 0.6) the estimate is carried by the prior; this
+    experiment goes out and back in 0.15 m steps, so every part of the range sees
+    acceleration and deceleration (book chapter 6).  Sample time, bounds and
+    controller are the benchmark's (``base``); ``dwell`` [s] is the rest before, between
+    and after the moves.  It has the attributes :func:`simulate_noisy` uses.
+    """
+
+    waypoints: tuple = (0.2, 0.35, 0.5, 0.65, 0.8, 0.65, 0.5, 0.35, 0.2)
+    dwell: float = 0.1
+    base: object = None
+
+    @property
+    def settings(self):
+        from .benchmark import BenchmarkSettings
+        return self.base or BenchmarkSettings()
+
+    Ts = property(lambda self: self.settings.Ts)
+    substeps = property(lambda self: self.settings.substeps)
+    controller = property(lambda self: self.settings.controller)
+
+    def trajectory(self):
+        from .trajectory import multi_move
+        return multi_move(self.waypoints, self.settings.bounds, Ts=self.Ts, dwell=self.dwell)
+
+    @property
+    def n_samples(self) -> int:
+        return int(round(self.trajectory().duration / self.Ts)) + 1
 
 
 def simulate_noisy(sigma: float, realisations: int, seed: int = 0, settings=None):
@@ -330,7 +402,9 @@ def noise_study(sigmas=(1e-8, 1e-7, 1e-6), realisations: int = 20, methods=tuple
 
     The ``averaged`` method uses the same records in groups of :data:`PERIODS`
     (``realisations // PERIODS`` fits).  ``n_restarts`` is passed to the estimator
-    (0: start only from the default hyperparameters).
+    (0: start only from the default hyperparameters).  ``settings`` is the experiment:
+    the benchmark's single move (:class:`lpvff.benchmark.BenchmarkSettings`, default) or an
+    :class:`IdentificationExperiment`.  Each fit also stores :func:`prior_bias`.
     """
     from .plant import TwoMassSpringDamper
     rho = np.linspace(0.25, 0.75, 51) if rho is None else np.asarray(rho, dtype=float)
@@ -352,27 +426,29 @@ def noise_study(sigmas=(1e-8, 1e-7, 1e-6), realisations: int = 20, methods=tuple
             else:
                 records = [(d.u[i], d.y[i]) for i in range(realisations)]
                 fit = lambda u, y, m=m: _fit_method(m, d.t, u, y, d.rho, n_restarts)
-            snap, sd, acc, fc = [], [], [], []
+            snap, sd, acc, fc, pb = [], [], [], [], []
             for u, y in records:
                 model = fit(u, y)
                 mu, st = model.theta("snap", rho, return_std=True)
                 snap.append(mu)
                 sd.append(st)
+                pb.append(prior_bias(model, rho, plant))
                 acc.append(model.theta_acceleration)
                 fc.append(getattr(model, "cutoff", np.nan))
-            estimates[(m, sigma)] = dict(snap=np.array(snap), snap_std=np.array(sd),
+            estimates[(m, sigma)] = dict(snap=np.array(snap), snap_std=np.array(sd), prior_bias=np.array(pb),
                                          acceleration=np.array(acc), cutoff=np.array(fc))
     return NoiseStudy(rho, plant.theta_snap(rho), plant.m1 + plant.m2, tuple(sigmas), tuple(methods), estimates)
 
 
 def _table_rows(study: NoiseStudy, digits: int):
     g = f".{digits}g"
-    head = ["method", "sigma [m]", "fits", "th3 max err", "median", "bias", "spread",
+    head = ["method", "sigma [m]", "fits", "th3 max err", "median", "bias", "prior bias", "spread",
             "th_a max err", "coverage", "sd/rmse", "cutoff [Hz]"]
     body = []
     for r in study.summary():
         body.append([r["method"], f"{r['sigma']:.0e}", str(r["fits"]), f"{r['theta3_max_error']:{g}}",
-                     f"{r['theta3_median_error']:{g}}", f"{r['theta3_bias']:{g}}", f"{r['theta3_spread']:{g}}",
+                     f"{r['theta3_median_error']:{g}}", f"{r['theta3_bias']:{g}}", f"{r['theta3_prior_bias']:{g}}",
+                     f"{r['theta3_spread']:{g}}",
                      f"{r['acceleration_max_error']:.1g}", f"{r['coverage']:.2f}", f"{r['band_ratio']:.2f}",
                      "-" if not np.isfinite(r["cutoff"]) else f"{r['cutoff']:{g}}"])
     return head, body

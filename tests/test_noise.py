@@ -70,28 +70,76 @@ def test_naive_fails_lowpass_recovers_at_1e_6():
         assert abs(m.theta_acceleration / (PLANT.m1 + PLANT.m2) - 1) < 0.01
 
 
-def test_coverage_of_the_95_percent_band_at_1e_7():
-    """Across 40 noise realisations the truth lies inside the 95 % band about 95 % of the time."""
-    R = 40
-    d = noise.simulate_noisy(1e-7, R, seed=2024)
-    mus, sds, acc = [], [], []
-    for r in range(R):
-        m = noise.identify_lowpass(d.t, d.u[r], d.y[r], d.rho, n_restarts=0)
+def _fits(d, realisations, **kw):
+    mus, sds, acc, pb = [], [], [], []
+    for r in range(realisations):
+        m = noise.identify_lowpass(d.t, d.u[r], d.y[r], d.rho, n_restarts=0, **kw)
         mu, sd = m.theta("snap", RHO, return_std=True)
         mus.append(mu)
         sds.append(sd)
         acc.append(m.theta_acceleration)
-    mus, sds = np.array(mus), np.array(sds)
+        pb.append(noise.prior_bias(m, RHO, PLANT))
+    return np.array(mus), np.array(sds), np.array(acc), np.array(pb)
+
+
+@pytest.mark.parametrize("sigma", [1e-7, 1e-6])
+def test_coverage_of_the_95_percent_band(sigma):
+    """On an experiment that accelerates all over rho, the truth lies in the 95 % band about 95 % of the time."""
+    R = 40
+    d = noise.simulate_noisy(sigma, R, seed=2024, settings=noise.IdentificationExperiment())
+    mus, sds, acc, _ = _fits(d, R)
     inside = np.abs(mus - THETA3) <= 1.96 * sds
-    # target 0.95; measured 0.83 with the default (accurate, M = 18) reduced-rank SE kernel:
-    # the band's width matches the spread, the shortfall is a bias the realisations share
-    # (filtering theta(rho(t)) y'' is not exactly theta(rho) times filtered y''); see chapter 6
-    assert 0.75 <= inside.mean() <= 0.99
+    # measured with these realisations: 0.95 at both levels (band/RMSE 0.98, 0.99); chapter 6
+    # shows other realisations
+    assert 0.85 <= inside.mean() <= 0.99
     # the band's width matches the spread over realisations (not over- or under-confident)
-    ratio = np.mean(sds, axis=0) / np.std(mus, axis=0)
-    assert 0.6 < np.median(ratio) < 1.6
-    assert np.max(np.abs(mus / THETA3 - 1)) < 0.03
-    assert np.max(np.abs(np.array(acc) / (PLANT.m1 + PLANT.m2) - 1)) < 0.01
+    ratio = np.mean(sds, axis=0) / np.sqrt(np.mean((mus - THETA3) ** 2, axis=0))
+    assert 0.7 < np.median(ratio) < 1.3
+    assert np.max(np.abs(mus / THETA3 - 1)) < (0.03 if sigma < 5e-7 else 0.10)
+    assert np.max(np.abs(acc / (PLANT.m1 + PLANT.m2) - 1)) < 0.01
+
+
+def test_single_move_bias_is_the_priors():
+    """On the benchmark's single move the estimates share a bias, and the prior alone explains most of it.
+
+    The move accelerates near its ends only: in the cruise phase theta_snap is carried by
+    the prior, whose smoothing bias (the fitted smoother applied to a noise-free target)
+    is of the size of the band.  That is why the coverage there is below 95 % (chapter 6).
+    """
+    R = 20
+    d = noise.simulate_noisy(1e-6, R, seed=2024)
+    mus, sds, _, pb = _fits(d, R)
+    bias = (mus / THETA3 - 1).mean(axis=0)
+    prior = pb.mean(axis=0)
+    assert np.max(np.abs(bias)) > 2 * np.median(sds / THETA3) / np.sqrt(R)   # a real, shared bias
+    assert np.max(np.abs(bias - prior)) < 0.5 * np.max(np.abs(bias))        # mostly the prior's
+
+
+def test_edge_trimming_removes_the_filters_model_error():
+    """Filtering commutes with the integral and the derivative of the regressors except at the edges.
+
+    With the noise-free position as regressor, the residual of the filtered fit is the plant's
+    own model error (about 1e-8, the terms eq. 23a omits) once the filter's edge transients are
+    dropped; keeping them (``edge=0``) adds a systematic error several times larger.
+    """
+    d = noise.simulate_noisy(1e-7, 1, seed=3, settings=noise.IdentificationExperiment())
+    sd = {}
+    for edge in (0.0, 1.0):
+        m = noise.identify_lowpass(d.t, d.u[0], d.y_true[0], d.rho, cutoff=10.0, edge=edge, n_restarts=0)
+        sd[edge] = np.sqrt(m.estimator.hyperparameters()["noise_variance"])
+    assert sd[1.0] < 2e-8
+    assert sd[0.0] > 2 * sd[1.0]          # measured: 4.7e-8 against 1.5e-8
+
+
+def test_predict_for_is_the_fitted_smoother():
+    """The posterior mean is linear in w: applied to the fitted w it gives the fit itself."""
+    d = noise.simulate_noisy(1e-7, 1, seed=3)
+    m = noise.identify_lowpass(d.t, d.u[0], d.y[0], d.rho, n_restarts=0)
+    est = m.estimator
+    np.testing.assert_allclose(est.predict_for(m.w, "snap", RHO), m.theta("snap", RHO), rtol=1e-6)
+    np.testing.assert_allclose(est.predict_for(2 * m.w, "snap", RHO), 2 * m.theta("snap", RHO), rtol=1e-6)
+    with pytest.raises(ValueError, match="samples of the fit"):
+        est.predict_for(m.w[:-1], "snap", RHO)
 
 
 def test_bad_input():
