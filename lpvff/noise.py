@@ -506,6 +506,35 @@ def plot_study(study: NoiseStudy, path=None):
     return fig
 
 
+def plot_bias_profiles(studies: dict, sigma: float, method: str = "lowpass", path=None):
+    """Bias over rho against the band, one panel per experiment (``{title: NoiseStudy}``).
+
+    Solid: mean relative error of theta_snap over the fits (the shared bias); dashed: the
+    part the prior alone causes (:func:`prior_bias`); shaded: the mean 95 % band; thin
+    lines: the individual fits.
+    """
+    import matplotlib.pyplot as plt
+    fig, axes = plt.subplots(1, len(studies), figsize=(5 * len(studies), 3.6), sharey=True, squeeze=False)
+    for ax, (title, st) in zip(axes[0], studies.items()):
+        e = st.estimates[(method, sigma)]
+        rel = 100 * (e["snap"] / st.theta_snap - 1)
+        band = 100 * 1.96 * e["snap_std"].mean(axis=0) / st.theta_snap
+        ax.plot(st.rho, rel.T, color="0.75", lw=0.6)
+        ax.fill_between(st.rho, -band, band, color="C0", alpha=0.2, label="mean 95 % band")
+        ax.plot(st.rho, rel.mean(axis=0), color="C3", lw=2, label="bias (mean of fits)")
+        ax.plot(st.rho, 100 * e["prior_bias"].mean(axis=0), color="k", ls="--", lw=1.5,
+                label="prior's part")
+        ax.axhline(0, color="k", lw=0.6)
+        ax.set_xlabel(r"$\rho$ [m]")
+        ax.set_title(title, fontsize=9)
+    axes[0, 0].set_ylabel(r"rel. error of $\theta_{snap}$ [%]")
+    axes[0, 0].legend(fontsize=8, loc="lower center")
+    fig.tight_layout()
+    if path is not None:
+        fig.savefig(path, dpi=120)
+    return fig
+
+
 def tracking_rms(model, settings=None) -> float:
     """RMS tracking error of the benchmark move with ``model``'s dynamic-LPV feedforward (noise-free run)."""
     from .benchmark import BenchmarkSettings
