@@ -297,6 +297,27 @@ def _finite(v) -> bool:
         return False
 
 
+def _weak_ranges(rho, excitation) -> str:
+    """``"a-b, c-d"``: the grid intervals whose snap excitation is below the threshold."""
+    rho, exc = np.asarray(rho, dtype=float), np.asarray(excitation, dtype=float)
+    if rho.size == 0 or rho.size != exc.size:
+        return ""
+    from lpvff.identification import WEAK_EXCITATION
+
+    weak = exc < WEAK_EXCITATION
+    parts, k = [], 0
+    while k < rho.size:
+        if weak[k]:
+            j = k
+            while j + 1 < rho.size and weak[j + 1]:
+                j += 1
+            parts.append(f"{rho[k]:.4g}-{rho[j]:.4g}")
+            k = j + 1
+        else:
+            k += 1
+    return ", ".join(parts)
+
+
 def cmd_identify(args) -> int:
     from lpvff.dataio import check_rho_spread, load_record
 
@@ -329,6 +350,14 @@ def cmd_identify(args) -> int:
     print(f"  theta acceleration:       {_range(theta.get('acceleration', []))}")
     print(f"  theta snap:               {_range(theta.get('snap', []))}"
           f"  (rho {_range(result.get('rho', []))})")
+    method = result.get("method") or {}
+    if method.get("name") == "lowpass":
+        print(f"  noise handling:           same low-pass on w and y at {_num(method.get('cutoff_hz'), '.3g')} Hz, "
+              f"every {method.get('decimation')}-th sample (position noise {_num(method.get('noise_std'), '.2g')} m)")
+    weak = _weak_ranges(result.get("rho", []), result.get("snap_excitation", []))
+    if weak:
+        print(f"  weakly excited rho:       {weak}: the record hardly accelerates there, so theta snap "
+              f"is the prior's interpolation (chapter 6)")
     if json_path:
         print(f"wrote {json_path}")
     return EXIT_OK

@@ -116,11 +116,41 @@ def identify(t, u, y, rho, *, method: str = "lowpass", solver: str = "scalable",
     return IdentifiedFeedforward(est, (float(rho.min()), float(rho.max())), w, reg)
 
 
+WEAK_EXCITATION = 0.1
+"""Where the snap information density is below this fraction of its peak, theta_snap rests on the prior."""
+
+
+def snap_excitation(model: IdentifiedFeedforward, rho_grid, width: float | None = None) -> np.ndarray:
+    """Information density of the data about ``theta_snap`` along rho, relative to its peak.
+
+    ``sum_n K(rho_n - rho) phi_snap[n]^2`` over the fitted samples with a Gaussian window
+    ``K`` of standard deviation ``width`` (default 1/15 of the data's rho range): the
+    curvature that the data add to the log-likelihood of ``theta_snap(rho)``.
+    ``theta_snap`` is informed only where the record accelerates; where this is below
+    :data:`WEAK_EXCITATION` the estimate is an interpolation by the prior and its band is
+    not to be trusted (book chapter 6).
+    """
+    grid = np.asarray(rho_grid, dtype=float)
+    rho = np.asarray(model.estimator.rho_, dtype=float)
+    phi2 = np.asarray(model.regressors["snap"], dtype=float) ** 2
+    h = float(width) if width is not None else max(float(np.ptp(rho)), 1e-12) / 15
+    dens = np.exp(-0.5 * ((grid[:, None] - rho[None, :]) / h) ** 2) @ phi2
+    return dens / dens.max() if dens.max() > 0 else dens
+
+
 def identify_record(record, solver: str = "scalable") -> dict:
-    """The ``identify`` command: fit a :class:`~lpvff.dataio.Record` and return the contract's JSON."""
+    """The ``identify`` command: fit a :class:`~lpvff.dataio.Record` and return the contract's JSON.
+
+    Beyond the contract's keys: ``theta_std`` (posterior standard deviations on the grid),
+    ``snap_excitation`` (:func:`snap_excitation`) and ``method`` (the noise handling chosen:
+    ``lowpass`` with its cutoff and decimation, or ``raw``, and the measured noise level).
+    """
+    from .noise import noise_std
+
     model = identify(record.t, record.u, record.y, record.rho, solver=solver)
     rho = model.grid(101)
     est = model.estimator
+    cutoff = getattr(model, "cutoff", None)
     return {
         "rho": rho.tolist(),
         "theta": {
@@ -128,6 +158,11 @@ def identify_record(record, solver: str = "scalable") -> dict:
             "acceleration": np.full(rho.size, model.theta_acceleration).tolist(),
             "snap": model.theta("snap", rho).tolist(),
         },
+        "theta_std": {name: model.theta(name, rho, return_std=True)[1].tolist() for name in TERMS},
+        "snap_excitation": snap_excitation(model, rho).tolist(),
+        "method": {"name": "raw" if cutoff is None else "lowpass", "cutoff_hz": cutoff,
+                   "decimation": int(getattr(model, "decimation", 1)),
+                   "fitted_samples": int(est.N_), "noise_std": noise_std(record.y)},
         "hyperparameters": est.hyperparameters(),
         "log_marginal_likelihood": est.log_marginal_likelihood_physical(),
         "solver": solver,

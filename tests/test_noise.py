@@ -160,3 +160,29 @@ def test_identify_default_is_the_robust_method():
     m = identify(d.t, d.u[0], d.y[0], d.rho, n_restarts=0)
     assert np.max(np.abs(m.theta("snap", RHO) / THETA3 - 1)) < 0.03
     assert abs(m.theta_acceleration / (PLANT.m1 + PLANT.m2) - 1) < 0.01
+
+
+@pytest.mark.parametrize("experiment, weak", [(None, True), (noise.IdentificationExperiment(), False)])
+def test_identify_reports_band_and_where_the_prior_carries_theta_snap(tmp_path, experiment, weak):
+    """The identify command's JSON carries the band and the snap excitation; the CLI flags the cruise gap."""
+    import json
+    import subprocess
+    import sys
+
+    d = noise.simulate_noisy(1e-7, 1, seed=4, settings=experiment)
+    path = tmp_path / "rec.npz"
+    np.savez(path, t=d.t, r=d.r, rho=d.rho, u=d.u[0], y=d.y[0])
+    proc = subprocess.run([sys.executable, "-m", "lpvff", "identify", str(path), "--json", str(tmp_path / "o.json")],
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    out = json.loads((tmp_path / "o.json").read_text())
+    rho, exc = np.array(out["rho"]), np.array(out["snap_excitation"])
+    sd = np.array(out["theta_std"]["snap"])
+    assert sd.shape == rho.shape and np.all(sd > 0)
+    assert np.all(np.array(out["theta_std"]["acceleration"]) < 1e-5 * 1.5)
+    assert out["method"]["name"] == "lowpass" and out["method"]["noise_std"] == pytest.approx(1e-7, rel=0.2)
+    # the single move accelerates near its ends only: its cruise (around 0.5) is flagged
+    mid = np.abs(rho - 0.5) < 0.1
+    assert np.all(exc[mid] < 0.1) == weak
+    assert ("weakly excited" in proc.stdout) == weak
+    assert np.max(exc) == pytest.approx(1.0)
