@@ -123,7 +123,7 @@ WEAK_EXCITATION = 0.1
 def snap_excitation(model: IdentifiedFeedforward, rho_grid, width: float | None = None) -> np.ndarray:
     """Information density of the data about ``theta_snap`` along rho, relative to its peak.
 
-    ``sum_n K(rho_n - rho) phi_snap[n]^2`` over the fitted samples with a Gaussian window
+    ``sum_n K(rho_n - rho) phi_snap[n]^2`` over the fitted samples (binned to the grid) with a Gaussian window
     ``K`` of standard deviation ``width`` (default 1/15 of the data's rho range): the
     curvature that the data add to the log-likelihood of ``theta_snap(rho)``.
     ``theta_snap`` is informed only where the record accelerates; where this is below
@@ -134,7 +134,10 @@ def snap_excitation(model: IdentifiedFeedforward, rho_grid, width: float | None 
     rho = np.asarray(model.estimator.rho_, dtype=float)
     phi2 = np.asarray(model.regressors["snap"], dtype=float) ** 2
     h = float(width) if width is not None else max(float(np.ptp(rho)), 1e-12) / 15
-    dens = np.exp(-0.5 * ((grid[:, None] - rho[None, :]) / h) ** 2) @ phi2
+    # O(N): the samples' phi^2 summed into the grid's cells, then smoothed over the grid
+    edges = np.concatenate([[-np.inf], (grid[1:] + grid[:-1]) / 2, [np.inf]])
+    cells = np.bincount(np.searchsorted(edges, rho, side="right") - 1, weights=phi2, minlength=grid.size)
+    dens = np.exp(-0.5 * ((grid[:, None] - grid[None, :]) / h) ** 2) @ cells
     return dens / dens.max() if dens.max() > 0 else dens
 
 
