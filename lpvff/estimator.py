@@ -144,6 +144,11 @@ class KernelEstimator:
     accuracy : scales the number of basis functions of the scalable solver.
     polish_iterations : L-BFGS-B iterations of the exact solver on its own likelihood after
         the reduced-rank warm start (each costs O(N^3)).
+    operator : optional linear map ``A`` of ``(N, k)`` arrays to ``(K, k)`` arrays, applied to
+        ``w`` and to every weight-space feature column ``phi_i(t) b_j(rho(t))`` before fitting:
+        the model fitted is then ``A w = A H a + A e`` exactly, with ``A e`` white (for example
+        the whitened instrumental-variable equations of :mod:`lpvff.iv`).  The features must be
+        in weight space: ``solver="scalable"`` or constant kernels only.
     """
 
     kernels: dict
@@ -155,6 +160,7 @@ class KernelEstimator:
     random_state: int = 0
     accuracy: float = 2.0
     polish_iterations: int = 10
+    operator: object = None
     # fitted state
     blocks: list = field(default_factory=list, init=False, repr=False)
 
@@ -176,16 +182,23 @@ class KernelEstimator:
             need = 8 * N**2 * 3 / 1e9
             raise SolverError(f"the exact solver needs O(N^2) memory (about {need:.0f} GB) and O(N^3) time "
                               f"for N={N}; it accepts N <= {EXACT_MAX_N}: use --solver scalable")
-        self.rho_, self.N_ = rho, N
+        if w.shape != rho.shape:
+            raise ValueError(f"w has shape {w.shape}, rho has shape {rho.shape}: they must match")
+        if self.operator is not None:
+            if self.solver != "scalable" and any(not isinstance(k, ConstantKernel) for k in self.kernels.values()):
+                raise ValueError("an operator on the data needs weight-space features: use solver='scalable'")
+            w = self._operate(w[:, None])[:, 0]
+        self.rho_, self.N_ = rho, w.size
         self.w_scale_ = float(np.sqrt(np.mean(w**2))) or 1.0
         self.w_ = w / self.w_scale_
         self.rho_range_ = (float(rho.min()), float(rho.max()))
         self.blocks = []
         for name, kernel in self.kernels.items():
             phi = np.asarray(regressors[name], dtype=float)
-            if phi.shape != w.shape:
-                raise ValueError(f"regressor {name} has shape {phi.shape}, expected {w.shape}")
-            scale = float(np.sqrt(np.mean(phi**2)))
+            if phi.shape != rho.shape:
+                raise ValueError(f"regressor {name} has shape {phi.shape}, expected {rho.shape}")
+            seen = phi if self.operator is None else self._operate(phi[:, None])[:, 0]
+            scale = float(np.sqrt(np.mean(seen**2)))
             if not scale > 0:
                 raise ValueError(f"regressor {name} is identically zero: the data do not excite it")
             self.blocks.append(_Block(name, kernel, scale, phi / scale))
@@ -209,10 +222,18 @@ class KernelEstimator:
             else:
                 b.columns, b.basis = None, None
         self.H_ = np.hstack(cols) if cols else np.zeros((self.N_, 0))
+        if self.operator is not None and cols:
+            self.H_ = self._operate(self.H_)
         self.P_ = P
         self.all_weights_ = all(not b.function_space for b in self.blocks)
         if self.all_weights_:
             self.R_, self.z_, self.r0_ = _r_factor(self.H_, self.w_)
+
+    def _operate(self, A):
+        out = np.asarray(self.operator(A), dtype=float)
+        if out.ndim != 2 or out.shape[1] != A.shape[1]:
+            raise ValueError(f"the operator must map (N, k) arrays to (K, k) arrays, got {out.shape} from {A.shape}")
+        return out
 
     # -------------------------------------------------------- hyperparameters
     def _theta(self):
@@ -504,7 +525,12 @@ class KernelEstimator:
         """
         if not self.all_weights_:
             raise ValueError("predict_for needs weight-space features (solver='scalable')")
-        w = np.asarray(w, dtype=float) / self.w_scale_
+        w = np.asarray(w, dtype=float)
+        if self.operator is not None:
+            if w.shape != self.rho_.shape:
+                raise ValueError(f"w must have the {self.rho_.size} samples of the fit, got shape {w.shape}")
+            w = self._operate(w[:, None])[:, 0]
+        w = w / self.w_scale_
         if w.shape != (self.N_,):
             raise ValueError(f"w must have the {self.N_} samples of the fit, got shape {w.shape}")
         kernels, sn2 = self._unpack(self._theta())
@@ -545,3 +571,81 @@ class KernelEstimator:
     def log_marginal_likelihood_physical(self) -> float:
         """Log marginal likelihood of the data in physical units of w."""
         return float(self.log_marginal_likelihood_value_ - self.N_ * np.log(self.w_scale_))
+
+
+# --------------------------------------------------- hyperparameter uncertainty
+@dataclass
+class LengthScaleMixture:
+    """Posterior of the parameters with one term's length scale integrated out (see :func:`integrate_length_scale`).
+
+    A mixture of the Gaussian posteriors of ``components`` (one per grid length scale)
+    with ``weights`` proportional to their marginal likelihoods; mean and standard
+    deviation by the laws of total expectation and variance.
+    """
+
+    term: str
+    length_scales: np.ndarray
+    log_marginal_likelihoods: np.ndarray
+    weights: np.ndarray
+    components: list = field(repr=False)
+
+    def _active(self):
+        return [(wk, c) for wk, c in zip(self.weights, self.components) if wk > 1e-12]
+
+    def predict(self, name: str, rho_star, derivative: int = 0, return_std: bool = False):
+        """Mixture mean (and standard deviation) of ``d^derivative theta_name / d rho^derivative``."""
+        parts = [(wk, c.predict(name, rho_star, derivative, True)) for wk, c in self._active()]
+        total = sum(wk for wk, _ in parts)
+        mean = sum(wk * m for wk, (m, _) in parts) / total
+        if not return_std:
+            return mean
+        var = sum(wk * (s**2 + (m - mean) ** 2) for wk, (m, s) in parts) / total
+        return mean, np.sqrt(var)
+
+    def predict_for(self, w, name: str, rho_star) -> np.ndarray:
+        """Mixture of the components' smoothers applied to another target ``w`` (weights kept)."""
+        parts = [(wk, c.predict_for(w, name, rho_star)) for wk, c in self._active()]
+        return sum(wk * m for wk, m in parts) / sum(wk for wk, _ in parts)
+
+    @property
+    def effective_components(self) -> float:
+        """``1 / sum(weights^2)``: about 1 when the data pin the length scale down."""
+        return float(1 / np.sum(self.weights**2))
+
+
+def integrate_length_scale(estimator: KernelEstimator, rho, regressors: dict, w, term: str,
+                           n_grid: int = 25) -> LengthScaleMixture:
+    """Integrate the length scale of ``term``'s squared-exponential kernel out of the posterior.
+
+    The marginal-likelihood ("empirical Bayes") estimate plugs in the single most likely
+    length scale; when the data pin it down poorly (a parameter excited only in parts of
+    the rho range) the plugged-in posterior band is too narrow, because records whose
+    likelihood prefers another length scale interpolate differently (Rasmussen and
+    Williams 2006, Sec. 5.2).  Here ``log l`` gets a flat prior on ``n_grid`` equally
+    spaced points spanning the kernel's length-scale bounds; at each point the other
+    hyperparameters are re-tuned by marginal likelihood (a profile, starting from
+    ``estimator``'s), and the posteriors are mixed with weights proportional to the
+    marginal likelihoods.  ``estimator`` must be fitted; ``rho, regressors, w`` are its data.
+    """
+    kernels = {b.name: b.kernel for b in estimator.blocks}
+    if term not in kernels or not isinstance(kernels[term], SquaredExponential):
+        raise ValueError(f"term {term!r} has no squared-exponential kernel to integrate over")
+    if n_grid < 2:
+        raise ValueError(f"n_grid must be at least 2, got {n_grid}")
+    k0 = kernels[term]
+    lo, hi = k0.length_scale_bounds
+    ells = np.exp(np.linspace(np.log(lo), np.log(hi), int(n_grid)))
+    comps, lml = [], []
+    for ell in ells:
+        ks = dict(kernels)
+        ks[term] = SquaredExponential(k0.variance, float(ell), k0.variance_bounds, (float(ell), float(ell)))
+        est = KernelEstimator(ks, estimator.noise_variance, estimator.noise_variance_bounds,
+                              solver=estimator.solver, n_restarts=0, random_state=estimator.random_state,
+                              accuracy=estimator.accuracy, polish_iterations=estimator.polish_iterations,
+                              operator=estimator.operator)
+        est.fit(rho, regressors, w)
+        comps.append(est)
+        lml.append(est.log_marginal_likelihood_value_)
+    lml = np.array(lml)
+    wts = np.exp(lml - lml.max())
+    return LengthScaleMixture(term, ells, lml, wts / wts.sum(), comps)

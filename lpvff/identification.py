@@ -59,9 +59,15 @@ class IdentifiedFeedforward:
     rho_range: tuple
     w: np.ndarray = field(repr=False)
     regressors: dict = field(repr=False)
+    mixture: object = field(default=None, repr=False)   # LengthScaleMixture, when the length scale is integrated out
+
+    @property
+    def posterior(self):
+        """What ``theta`` comes from: the length-scale mixture if there is one, else the estimator."""
+        return self.mixture if self.mixture is not None else self.estimator
 
     def theta(self, name: str, rho, derivative: int = 0, return_std: bool = False):
-        return self.estimator.predict(name, rho, derivative, return_std)
+        return self.posterior.predict(name, rho, derivative, return_std)
 
     @property
     def theta_velocity(self) -> float:
@@ -73,8 +79,8 @@ class IdentifiedFeedforward:
 
     def snap_function(self) -> ParameterFunction:
         """theta_snap(rho) with its derivatives from the representer theorem."""
-        est = self.estimator
-        return ParameterFunction(lambda rho, d: est.predict("snap", rho, d))
+        post = self.posterior
+        return ParameterFunction(lambda rho, d: post.predict("snap", rho, d))
 
     def feedforwards(self, rho_bar: float = 0.5) -> dict:
         return paper_feedforwards(self.theta_velocity, self.theta_acceleration, self.snap_function(), rho_bar)
@@ -146,7 +152,8 @@ def identify_record(record, solver: str = "scalable") -> dict:
 
     Beyond the contract's keys: ``theta_std`` (posterior standard deviations on the grid),
     ``snap_excitation`` (:func:`snap_excitation`) and ``method`` (the noise handling chosen:
-    ``lowpass`` with its cutoff and decimation, or ``raw``, and the measured noise level).
+    ``lowpass`` with its cutoff and decimation, or ``raw``, and the measured noise level) and,
+    when the snap length scale was integrated out, ``snap_length_scale_posterior``.
     """
     from .noise import noise_std
 
@@ -154,7 +161,7 @@ def identify_record(record, solver: str = "scalable") -> dict:
     rho = model.grid(101)
     est = model.estimator
     cutoff = getattr(model, "cutoff", None)
-    return {
+    out = {
         "rho": rho.tolist(),
         "theta": {
             "velocity": np.full(rho.size, model.theta_velocity).tolist(),
@@ -171,3 +178,8 @@ def identify_record(record, solver: str = "scalable") -> dict:
         "solver": solver,
         "n": int(record.n),
     }
+    if model.mixture is not None:
+        # theta and theta_std above come from the mixture over the snap length scale
+        out["snap_length_scale_posterior"] = {"length_scale": model.mixture.length_scales.tolist(),
+                                              "weight": model.mixture.weights.tolist()}
+    return out

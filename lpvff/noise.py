@@ -29,6 +29,16 @@ Methods in this module (the two identifiers return :class:`lpvff.identification.
 :func:`average_periods`
     repeated experiments: averaging ``R`` periods divides the noise variance by
     ``R`` before any of the above.
+:func:`lpvff.iv.identify_iv`
+    instrumental variables built from the noise-free reference (the paper's suggestion
+    for Remark 8), on the raw measurement.
+
+The filtered identifiers integrate the snap kernel's length scale out of the posterior
+(:func:`lpvff.estimator.integrate_length_scale`) instead of plugging in its most likely
+value: where the record hardly accelerates that value is poorly determined, and the
+plugged-in band is too narrow.  :class:`IdentificationExperiment` is a reference that
+excites theta_snap over the whole range; :func:`prior_bias` separates the part of an
+estimate's bias that the prior causes.
 
 :func:`noise_std` estimates ``sigma`` from the record itself; :func:`noise_study`
 repeats the benchmark's identification experiment over noise realisations and
@@ -43,9 +53,9 @@ import numpy as np
 
 from . import signals
 from .errors import DataError
-from .estimator import KernelEstimator
+from .estimator import KernelEstimator, integrate_length_scale
 from .identification import IdentifiedFeedforward, default_kernels, paper_regressors
-from .kernels import ConstantKernel
+from .kernels import ConstantKernel, SquaredExponential
 
 
 # ------------------------------------------------------------------ noise level
@@ -144,7 +154,11 @@ def noisy_kernels(rho) -> dict:
     return ks
 
 
-def _fit(rho, reg, w, *, solver, kernels, n_restarts, random_state, rho_range=None):
+LENGTH_SCALE_GRID = 13
+"""Grid points of log(length scale) over its bounds when the snap length scale is integrated out."""
+
+
+def _fit(rho, reg, w, *, solver, kernels, n_restarts, random_state, rho_range=None, integrate=True):
     reg = dict(reg)
     kernels = kernels or noisy_kernels(rho)
     if "offset" in kernels:
@@ -155,12 +169,17 @@ def _fit(rho, reg, w, *, solver, kernels, n_restarts, random_state, rho_range=No
                           n_restarts=n_restarts, random_state=random_state)
     est.fit(rho, reg, w)
     rr = rho_range or (float(rho.min()), float(rho.max()))
-    return IdentifiedFeedforward(est, rr, w, reg)
+    mixture = None
+    if integrate and isinstance(est.kernels.get("snap"), SquaredExponential):
+        # the snap length scale is poorly determined where the record hardly accelerates:
+        # integrate it out rather than plug in its most likely value (chapter 6)
+        mixture = integrate_length_scale(est, rho, reg, w, "snap", n_grid=LENGTH_SCALE_GRID)
+    return IdentifiedFeedforward(est, rr, w, reg, mixture)
 
 
 def identify_lowpass(t, u, y, rho, *, cutoff: float | None = None, sigma: float | None = None,
                      decimate: bool = True, spacing: float = 1.0, edge: float = 1.0, w=None, order: int = 4,
-                     solver: str = "scalable",
+                     solver: str = "scalable", integrate: bool = True,
                      kernels: dict | None = None, n_restarts: int = 2, random_state: int = 0
                      ) -> IdentifiedFeedforward:
     """Identify with ``w`` and ``y`` filtered by the same zero-phase low-pass, then decimated.
@@ -177,7 +196,11 @@ def identify_lowpass(t, u, y, rho, *, cutoff: float | None = None, sigma: float 
     variance may go down to ``1e-20`` of ``mean(w^2)``.  The cutoff, the
     decimation factor and the fitted sample indices are stored on the result
     (``.cutoff``, ``.decimation``, ``.sample_index``); ``.w``, ``.regressors`` and the
-    estimator's residual refer to those filtered samples.
+    estimator's residual refer to those filtered samples.  ``edge`` periods of the
+    cutoff are dropped at each end (the filter's start-up transients).  With
+    ``integrate`` (default) the snap length scale is integrated out
+    (:func:`lpvff.estimator.integrate_length_scale`): ``.theta`` then comes from
+    ``.mixture``, while ``.estimator`` holds the marginal-likelihood fit.
     """
     t, u, y, rho = _check(t, u, y, rho)
     w = signals.double_integral(t, u) if w is None else np.asarray(w, dtype=float)
@@ -211,7 +234,7 @@ def identify_lowpass(t, u, y, rho, *, cutoff: float | None = None, sigma: float 
     keep = np.arange(trim, t.size - trim)[::q]
     model = _fit(rho[keep], {k: v[keep] for k, v in reg.items()}, wf[keep], solver=solver,
                  kernels=kernels, n_restarts=n_restarts, random_state=random_state,
-                 rho_range=(float(rho.min()), float(rho.max())))
+                 rho_range=(float(rho.min()), float(rho.max())), integrate=integrate)
     model.cutoff, model.decimation = float(cutoff), int(q)
     model.sample_index = keep          # samples of the record that were fitted
     return model
@@ -260,7 +283,7 @@ def prior_bias(model, rho, plant=None) -> np.ndarray:
     from .plant import TwoMassSpringDamper
     plant = plant or TwoMassSpringDamper()
     rho = np.asarray(rho, dtype=float)
-    mean = model.estimator.predict_for(clean_target(model, plant), "snap", rho)
+    mean = model.posterior.predict_for(clean_target(model, plant), "snap", rho)
     return mean / plant.theta_snap(rho) - 1
 
 
@@ -287,6 +310,8 @@ METHODS = {
     "filtered_output": "paper Remark 7: zero-phase low-pass of y only (w and all samples kept)",
     "lowpass": "same low-pass on w and y, decimated to the cutoff (recommended)",
     "lowpass_full": "same low-pass on w and y, all samples kept (no decimation)",
+    "lowpass_plugin": "'lowpass' with the most likely snap length scale plugged in (not integrated out)",
+    "iv": "instrumental variables from the reference, raw y, whitened equations (lpvff.iv)",
     "averaged": "10 repeated periods averaged, then 'lowpass'",
 }
 PERIODS = 10
@@ -384,7 +409,7 @@ def simulate_noisy(sigma: float, realisations: int, seed: int = 0, settings=None
     return simulate(s.trajectory(), None, controller=s.controller, Ts=s.Ts, substeps=s.substeps, noise=noise)
 
 
-def _fit_method(method, t, u, y, rho, n_restarts):
+def _fit_method(method, t, u, y, rho, n_restarts, r=None):
     if method == "naive":
         return _naive(t, u, y, rho, n_restarts=n_restarts)
     if method == "filtered_output":
@@ -393,6 +418,11 @@ def _fit_method(method, t, u, y, rho, n_restarts):
         return identify_lowpass(t, u, y, rho, n_restarts=n_restarts)
     if method == "lowpass_full":
         return identify_lowpass(t, u, y, rho, decimate=False, n_restarts=n_restarts)
+    if method == "lowpass_plugin":
+        return identify_lowpass(t, u, y, rho, integrate=False, n_restarts=n_restarts)
+    if method == "iv":
+        from .iv import identify_iv
+        return identify_iv(t, u, y, rho, r, n_restarts=n_restarts)
     raise DataError(f"unknown method {method!r}; choose from {sorted(METHODS)}")
 
 
@@ -425,17 +455,20 @@ def noise_study(sigmas=(1e-8, 1e-7, 1e-6), realisations: int = 20, methods=tuple
                 fit = lambda u, y: identify_lowpass(d.t, u, y, d.rho, n_restarts=n_restarts)
             else:
                 records = [(d.u[i], d.y[i]) for i in range(realisations)]
-                fit = lambda u, y, m=m: _fit_method(m, d.t, u, y, d.rho, n_restarts)
-            snap, sd, acc, fc, pb = [], [], [], [], []
+                fit = lambda u, y, m=m: _fit_method(m, d.t, u, y, d.rho, n_restarts, d.r)
+            snap, sd, acc, fc, pb, ell = [], [], [], [], [], []
             for u, y in records:
                 model = fit(u, y)
                 mu, st = model.theta("snap", rho, return_std=True)
                 snap.append(mu)
                 sd.append(st)
                 pb.append(prior_bias(model, rho, plant))
+                ell.append(model.estimator.hyperparameters().get("snap_length_scale", np.nan))
                 acc.append(model.theta_acceleration)
-                fc.append(getattr(model, "cutoff", np.nan))
+                c = getattr(model, "cutoff", None)
+                fc.append(np.nan if c is None else float(c))
             estimates[(m, sigma)] = dict(snap=np.array(snap), snap_std=np.array(sd), prior_bias=np.array(pb),
+                                         length_scale=np.array(ell),
                                          acceleration=np.array(acc), cutoff=np.array(fc))
     return NoiseStudy(rho, plant.theta_snap(rho), plant.m1 + plant.m2, tuple(sigmas), tuple(methods), estimates)
 

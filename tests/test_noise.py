@@ -89,7 +89,7 @@ def test_coverage_of_the_95_percent_band(sigma):
     d = noise.simulate_noisy(sigma, R, seed=2024, settings=noise.IdentificationExperiment())
     mus, sds, acc, _ = _fits(d, R)
     inside = np.abs(mus - THETA3) <= 1.96 * sds
-    # measured with these realisations: 0.95 at both levels (band/RMSE 0.98, 0.99); chapter 6
+    # measured with these realisations: 0.98 and 0.97 (band/RMSE 1.13, 1.12); chapter 6
     # shows other realisations
     assert 0.85 <= inside.mean() <= 0.99
     # the band's width matches the spread over realisations (not over- or under-confident)
@@ -136,10 +136,41 @@ def test_predict_for_is_the_fitted_smoother():
     d = noise.simulate_noisy(1e-7, 1, seed=3)
     m = noise.identify_lowpass(d.t, d.u[0], d.y[0], d.rho, n_restarts=0)
     est = m.estimator
-    np.testing.assert_allclose(est.predict_for(m.w, "snap", RHO), m.theta("snap", RHO), rtol=1e-6)
-    np.testing.assert_allclose(est.predict_for(2 * m.w, "snap", RHO), 2 * m.theta("snap", RHO), rtol=1e-6)
+    np.testing.assert_allclose(est.predict_for(m.w, "snap", RHO), est.predict("snap", RHO), rtol=1e-6)
+    np.testing.assert_allclose(est.predict_for(2 * m.w, "snap", RHO), 2 * est.predict("snap", RHO), rtol=1e-6)
+    # and so is the length-scale mixture's
+    np.testing.assert_allclose(m.mixture.predict_for(m.w, "snap", RHO), m.theta("snap", RHO), rtol=1e-6)
     with pytest.raises(ValueError, match="samples of the fit"):
         est.predict_for(m.w[:-1], "snap", RHO)
+
+
+def test_length_scale_mixture():
+    """Integrating the length scale out: a proper mixture, wider than its components where they disagree."""
+    from lpvff.estimator import integrate_length_scale
+    from lpvff.kernels import SquaredExponential
+
+    d = noise.simulate_noisy(1e-6, 1, seed=3)
+    m = noise.identify_lowpass(d.t, d.u[0], d.y[0], d.rho, n_restarts=0)
+    mix = m.mixture
+    assert mix.weights.sum() == pytest.approx(1.0) and np.all(mix.weights >= 0)
+    lo, hi = m.estimator.kernels["snap"].length_scale_bounds
+    assert mix.length_scales[0] == pytest.approx(lo) and mix.length_scales[-1] == pytest.approx(hi)
+    # the most likely grid point sits next to the marginal-likelihood optimum
+    best = mix.length_scales[np.argmax(mix.weights)]
+    assert abs(np.log(best / m.estimator.kernels["snap"].length_scale)) < np.log(hi / lo) / (mix.weights.size - 1)
+    # law of total variance: the mixture's variance is at least the weighted variance of its parts
+    mu, sd = m.theta("snap", RHO, return_std=True)
+    parts = [c.predict("snap", RHO, return_std=True) for c in mix.components]
+    within = sum(wk * s**2 for wk, (_, s) in zip(mix.weights, parts))
+    assert np.all(sd**2 >= within * (1 - 1e-9))
+    # a length scale fixed by its bounds: every component is the plug-in fit, so the mixture is too
+    ks = {b.name: b.kernel for b in m.estimator.blocks}
+    ell = ks["snap"].length_scale
+    ks["snap"] = SquaredExponential(ks["snap"].variance, ell, ks["snap"].variance_bounds, (ell, ell))
+    fixed = noise.identify_lowpass(d.t, d.u[0], d.y[0], d.rho, n_restarts=0, kernels=ks)
+    np.testing.assert_allclose(fixed.theta("snap", RHO), fixed.estimator.predict("snap", RHO), rtol=1e-6)
+    with pytest.raises(ValueError, match="squared-exponential"):
+        integrate_length_scale(m.estimator, m.estimator.rho_, m.regressors, m.w, "acceleration")
 
 
 def test_bad_input():
@@ -186,3 +217,5 @@ def test_identify_reports_band_and_where_the_prior_carries_theta_snap(tmp_path, 
     assert np.all(exc[mid] < 0.1) == weak
     assert ("weakly excited" in proc.stdout) == weak
     assert np.max(exc) == pytest.approx(1.0)
+    post = out["snap_length_scale_posterior"]
+    assert len(post["length_scale"]) == len(post["weight"]) and sum(post["weight"]) == pytest.approx(1.0)

@@ -1,0 +1,139 @@
+"""Instrumental variables from the reference: the paper's suggestion for closed-loop noise (Remark 8).
+
+With the measured position ``y = y_true + n`` in the regressors, the equation error of the
+model in ``w`` is ``e = -(theta_a n + theta_snap(rho) n'' + theta_v int n)``: it sits inside
+the regressors, and least squares (and its kernel-regularised form) is biased towards zero
+(errors in variables; :mod:`lpvff.noise`).  Instruments are signals correlated with the
+noise-free regressors but not with ``n`` (Soderstrom and Stoica 1989): built here from the
+reference ``r``, which the noise does not reach.
+
+Instruments.  ``x_0 = r - r_0`` and ``n_filters`` cascaded causal first-order low-passes of
+it (corner ``filter_hz``): together they span the closed-loop response of the position to
+the reference closely.  Each ``x_k`` gets the model's own features, ``int x_k``, ``x_k`` and
+``x_k'' b_j(rho)`` with a Hilbert basis ``b_j`` fixed from half the rho range, plus a constant:
+``Z`` (N x K), ``K`` two to three times the number of weights.
+
+Equations.  With ``U`` an orthonormal basis of ``range(Z)`` the projected model
+``U^T w = U^T H a + U^T e`` is consistent, but ``U^T e`` is not white:
+``Cov(U^T e) = sigma^2 U^T L L^T U`` with ``L = theta_a I + diag(theta_snap(rho)) D2`` (``D2``
+the second-difference matrix of :func:`lpvff.signals.second_derivative`).  Whitening with the
+Cholesky factor ``C^T C = U^T L L^T U`` gives ``K`` equations with white errors of variance
+``sigma^2`` (the optimal weighting for these instruments).  ``L`` needs the parameters: an
+unweighted first pass supplies them.  The equations are fitted by the package's own
+:class:`~lpvff.estimator.KernelEstimator` (its ``operator``), so the Gaussian-process prior on
+``theta_snap(rho)``, its marginal-likelihood hyperparameters and its band carry over.
+"""
+from __future__ import annotations
+
+import numpy as np
+from scipy import linalg, signal, sparse
+
+from . import signals
+from .errors import DataError
+from .estimator import HilbertBasis, KernelEstimator, integrate_length_scale
+from .identification import IdentifiedFeedforward
+
+
+def reference_instruments(t, r, n_filters: int = 3, filter_hz: float = 3.0) -> list:
+    """``r - r[0]`` and ``n_filters`` cascaded causal first-order low-passes of it (corner ``filter_hz``)."""
+    Ts = signals.sample_time(t)
+    p = float(np.exp(-2 * np.pi * filter_hz * Ts))
+    xs = [np.asarray(r, dtype=float) - float(r[0])]
+    for _ in range(int(n_filters)):
+        x = xs[-1]
+        xs.append(signal.lfilter([1 - p], [1, -p], x, zi=[p * x[0]])[0])
+    return xs
+
+
+def model_features(t, x) -> dict:
+    """The model's regressors computed from a position-like signal ``x`` (measured from ``x[0]``)."""
+    dev = np.asarray(x, dtype=float) - float(x[0])
+    return {"velocity": signals.integral(t, dev), "acceleration": dev,
+            "snap": signals.second_derivative(t, dev)}
+
+
+def instrument_matrix(t, rho, xs, basis: HilbertBasis) -> np.ndarray:
+    """``Z``: for every instrument signal its velocity and acceleration features, its snap feature
+    times each basis function of rho, each column scaled to unit RMS; and one constant column."""
+    cols = [np.ones((len(t), 1))]
+    B = basis(np.asarray(rho, dtype=float))
+    for x in xs:
+        f = model_features(t, x)
+        cols += [f["velocity"][:, None], f["acceleration"][:, None], f["snap"][:, None] * B]
+    Z = np.hstack(cols)
+    rms = np.sqrt(np.mean(Z**2, axis=0))
+    return Z / np.where(rms > 0, rms, 1.0)
+
+
+def second_difference_matrix(N: int, Ts: float) -> sparse.csr_matrix:
+    """The sparse matrix of :func:`lpvff.signals.second_derivative` (one-sided four-point rows at the ends)."""
+    D = sparse.lil_matrix((N, N))
+    D.setdiag(-2.0)
+    D.setdiag(1.0, 1)
+    D.setdiag(1.0, -1)
+    D[0, :] = 0
+    D[N - 1, :] = 0
+    D[0, :4] = [2, -5, 4, -1]
+    D[N - 1, N - 4:] = [-1, 4, -5, 2]
+    return (D / Ts**2).tocsr()
+
+
+def _whitening(U, theta_a: float, theta_snap_on_data, Ts: float) -> np.ndarray:
+    """``C^-T U^T`` with ``C^T C = U^T L L^T U``, ``L = theta_a I + diag(theta_snap) D2``."""
+    N = U.shape[0]
+    Lt = theta_a * sparse.identity(N) + second_difference_matrix(N, Ts).T @ sparse.diags(theta_snap_on_data)
+    V = Lt @ U
+    C = linalg.cholesky(V.T @ V, lower=False)
+    return linalg.solve_triangular(C, U.T, trans="T")
+
+
+def identify_iv(t, u, y, rho, r, *, n_filters: int = 3, filter_hz: float = 3.0, weighting: str = "gls",
+                kernels: dict | None = None, integrate: bool = True, n_restarts: int = 0,
+                random_state: int = 0, rcond: float = 1e-10) -> IdentifiedFeedforward:
+    """Identify ``theta_v``, ``theta_a`` and ``theta_snap(rho)`` by instrumental variables from ``r``.
+
+    The measured ``y`` is used raw (no filter): the instruments remove the noise's
+    correlation with the regressors.  ``weighting="gls"`` whitens the instrument equations
+    with the equation-error model (default; the band is then honest), ``"none"`` is the plain
+    projection (two-stage least squares with an i.i.d. noise model, whose band is not).
+    Kernels default to :func:`lpvff.noise.noisy_kernels`; with ``integrate`` the snap length
+    scale is integrated out as in :func:`lpvff.noise.identify_lowpass`.  The result's
+    ``.n_instruments`` is the number of equations fitted.
+    """
+    from .noise import LENGTH_SCALE_GRID, noise_std, noisy_kernels
+
+    t, u, y, rho, r = (np.asarray(a, dtype=float) for a in (t, u, y, rho, r))
+    if not (t.ndim == u.ndim == y.ndim == rho.ndim == r.ndim == 1) or len({a.size for a in (t, u, y, rho, r)}) != 1:
+        raise DataError("t, u, y, rho and r must be 1-D arrays of equal length (one realisation)")
+    if t.size < 50:
+        raise DataError(f"record too short for instrumental variables: {t.size} samples")
+    if weighting not in ("gls", "none"):
+        raise DataError(f"weighting must be 'gls' or 'none', got {weighting!r}")
+    if not np.ptp(r) > 0:
+        raise DataError("the reference r does not move: it cannot serve as an instrument")
+    Ts = signals.sample_time(t)
+    w = signals.double_integral(t, u)
+    reg = model_features(t, y)
+    reg["offset"] = np.ones(t.size)
+    kernels = dict(kernels or noisy_kernels(rho))
+    basis = HilbertBasis.for_data(rho, float(np.ptp(rho)) / 2, accuracy=2.0)
+    Z = instrument_matrix(t, rho, reference_instruments(t, r, n_filters, filter_hz), basis)
+    U, s, _ = linalg.svd(Z, full_matrices=False, check_finite=False)
+    U = U[:, s > rcond * s[0]]
+
+    def fit(T, kernels, sn2):
+        est = KernelEstimator(kernels, noise_variance=sn2, noise_variance_bounds=(1e-30, 1e3), solver="scalable",
+                              n_restarts=n_restarts, random_state=random_state, operator=lambda A, T=T: T @ A)
+        return est.fit(rho, reg, w)
+
+    est = fit(U.T, kernels, 1e-4)
+    if weighting == "gls":
+        T = _whitening(U, float(est.predict("acceleration", rho[:1])[0]), est.predict("snap", rho), Ts)
+        # whitened equations have error variance sigma^2: start the noise variance there
+        sn2 = max(noise_std(y) ** 2 / np.mean((T @ w) ** 2), 1e-30)
+        est = fit(T, {b.name: b.kernel for b in est.blocks}, sn2)
+    mixture = integrate_length_scale(est, rho, reg, w, "snap", n_grid=LENGTH_SCALE_GRID) if integrate else None
+    model = IdentifiedFeedforward(est, (float(rho.min()), float(rho.max())), w, reg, mixture)
+    model.cutoff, model.decimation, model.sample_index = None, 1, np.arange(t.size)
+    model.n_instruments = int(U.shape[1])
+    return model
