@@ -82,21 +82,30 @@ def _fits(d, realisations, **kw):
     return np.array(mus), np.array(sds), np.array(acc), np.array(pb)
 
 
-@pytest.mark.parametrize("sigma", [1e-7, 1e-6])
-def test_coverage_of_the_95_percent_band(sigma):
-    """On an experiment that accelerates all over rho, the truth lies in the 95 % band about 95 % of the time."""
-    R = 40
-    d = noise.simulate_noisy(sigma, R, seed=2024, settings=noise.IdentificationExperiment())
+@pytest.mark.parametrize("experiment, sigma, R, seed", [
+    ("identification", 1e-7, 40, 2024), ("identification", 1e-6, 40, 2024),
+    ("single move", 1e-7, 30, 77), ("single move", 1e-6, 30, 77)])
+def test_coverage_of_the_95_percent_band(experiment, sigma, R, seed):
+    """The truth lies inside the reported 95 % band about 95 % of the time, on both experiments."""
+    settings = noise.IdentificationExperiment() if experiment == "identification" else None
+    d = noise.simulate_noisy(sigma, R, seed=seed, settings=settings)
     mus, sds, acc, _ = _fits(d, R)
     inside = np.abs(mus - THETA3) <= 1.96 * sds
-    # measured with these realisations: 0.98 and 0.97 (band/RMSE 1.13, 1.12); chapter 6
-    # shows other realisations
+    # measured with these realisations: identification 0.98 and 0.97 (band/RMSE 1.13, 1.12),
+    # single move 0.94 and 0.96 (band/RMSE 1.00, 0.99); chapter 6 shows other realisations
     assert 0.85 <= inside.mean() <= 0.99
-    # the band's width matches the spread over realisations (not over- or under-confident)
+    # the band's width matches the actual error (not over- or under-confident)
     ratio = np.mean(sds, axis=0) / np.sqrt(np.mean((mus - THETA3) ** 2, axis=0))
     assert 0.7 < np.median(ratio) < 1.3
     assert np.max(np.abs(mus / THETA3 - 1)) < (0.03 if sigma < 5e-7 else 0.10)
     assert np.max(np.abs(acc / (PLANT.m1 + PLANT.m2) - 1)) < 0.01
+    if experiment == "single move":
+        # with the length scale plugged in instead of integrated out the band is overconfident
+        # (measured 0.78 and 0.74 on these records)
+        plug = np.array([noise.identify_lowpass(d.t, d.u[r], d.y[r], d.rho, n_restarts=0, integrate=False)
+                         .theta("snap", RHO, return_std=True) for r in range(R)])
+        plug_inside = np.abs(plug[:, 0] - THETA3) <= 1.96 * plug[:, 1]
+        assert plug_inside.mean() < inside.mean() - 0.05
 
 
 def test_single_move_bias_is_the_priors():
