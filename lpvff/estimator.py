@@ -27,6 +27,11 @@ Constant parameters (:class:`~lpvff.kernels.ConstantKernel`) are rank one and ar
 handled in weight space by both solvers, which keeps the Gram matrix of the
 exact solver well conditioned.
 
+Two extensions serve noisy data (book chapter 6): an ``operator`` applied to ``w`` and to
+the weight-space features (the whitened instrumental-variable equations of :mod:`lpvff.iv`),
+and :func:`integrate_length_scale`, which mixes the posteriors over a grid of one kernel's
+length scale instead of plugging in the most likely one.
+
 Internally ``w`` and every regressor are scaled to unit RMS; hyperparameters
 are reported in physical units.  The noise variance is bounded below at
 ``1e-12`` of ``mean(w^2)``: noise-free simulated data then behaves like data
