@@ -31,7 +31,7 @@ from scipy import linalg, signal, sparse
 from . import signals
 from .errors import DataError
 from .estimator import HilbertBasis, KernelEstimator, integrate_length_scale
-from .identification import IdentifiedFeedforward
+from .identification import IdentifiedFeedforward, paper_regressors
 
 
 def reference_instruments(t, r, n_filters: int = 3, filter_hz: float = 3.0) -> list:
@@ -45,20 +45,13 @@ def reference_instruments(t, r, n_filters: int = 3, filter_hz: float = 3.0) -> l
     return xs
 
 
-def model_features(t, x) -> dict:
-    """The model's regressors computed from a position-like signal ``x`` (measured from ``x[0]``)."""
-    dev = np.asarray(x, dtype=float) - float(x[0])
-    return {"velocity": signals.integral(t, dev), "acceleration": dev,
-            "snap": signals.second_derivative(t, dev)}
-
-
 def instrument_matrix(t, rho, xs, basis: HilbertBasis) -> np.ndarray:
     """``Z``: for every instrument signal its velocity and acceleration features, its snap feature
     times each basis function of rho, each column scaled to unit RMS; and one constant column."""
     cols = [np.ones((len(t), 1))]
     B = basis(np.asarray(rho, dtype=float))
     for x in xs:
-        f = model_features(t, x)
+        f = paper_regressors(t, x)
         cols += [f["velocity"][:, None], f["acceleration"][:, None], f["snap"][:, None] * B]
     Z = np.hstack(cols)
     rms = np.sqrt(np.mean(Z**2, axis=0))
@@ -113,7 +106,7 @@ def identify_iv(t, u, y, rho, r, *, n_filters: int = 3, filter_hz: float = 3.0, 
         raise DataError("the reference r does not move: it cannot serve as an instrument")
     Ts = signals.sample_time(t)
     w = signals.double_integral(t, u)
-    reg = model_features(t, y)
+    reg = paper_regressors(t, y)
     reg["offset"] = np.ones(t.size)
     kernels = dict(kernels or noisy_kernels(rho))
     basis = HilbertBasis.for_data(rho, float(np.ptp(rho)) / 2, accuracy=2.0)
