@@ -30,7 +30,8 @@ from scipy import linalg, signal, sparse
 
 from . import signals
 from .errors import DataError
-from .estimator import HilbertBasis, KernelEstimator, integrate_length_scale
+from .basis import HilbertBasis
+from .estimator import KernelEstimator, integrate_length_scale
 from .identification import IdentifiedFeedforward, paper_regressors
 
 
