@@ -21,7 +21,13 @@ from collections.abc import Callable, Mapping, Sequence
 import numpy as np
 
 from lpvff import __version__
+from lpvff.dataio import Record, check_output_path, check_rho_spread, load_record, load_reference
+from lpvff.diagnosis import diagnose
 from lpvff.errors import DataError, LpvffError
+from lpvff.identification import WEAK_EXCITATION, identify_record
+from lpvff.benchmark import run_benchmark
+from lpvff.model import ModelSpec, Reference, load_model
+from lpvff.plotting import identification_figure
 
 EXIT_OK = 0
 EXIT_ERROR = 2
@@ -49,7 +55,8 @@ def build_parser() -> argparse.ArgumentParser:
         "(van Haren, Blanken & Oomen, IFAC 2023).",
     )
     parser.add_argument("--version", action="version", version=f"lpvff {__version__}")
-    sub = parser.add_subparsers(dest="command", metavar="{benchmark,identify,diagnose}", required=True)
+    sub = parser.add_subparsers(dest="command", metavar="{benchmark,identify,diagnose,feedforward,export}",
+                                required=True)
 
     p = sub.add_parser(
         "benchmark",
@@ -72,8 +79,42 @@ def build_parser() -> argparse.ArgumentParser:
         "--solver", choices=("exact", "scalable"), default="scalable",
         help="'exact' (dense, small records) or 'scalable' (default; long and noisy records)",
     )
-    p.add_argument("--json", metavar="FILE", help="write the identified model as JSON to FILE")
+    p.add_argument("--json", metavar="FILE",
+                   help="write the identified model as JSON to FILE (also a model file for feedforward/export)")
+    p.add_argument("--model", metavar="SPEC",
+                   help="JSON model spec declaring the terms in w (default: the paper's eq. 23a)")
+    p.add_argument("--plot", metavar="FILE.png",
+                   help="draw theta(rho) with its 95%% band and where the record excites it")
+    p.add_argument("--strict", action="store_true",
+                   help="exit non-zero (writing nothing) when the fit says the model does not describe the data")
+    p.add_argument("--quiet", action="store_true", help="no progress line on stderr")
     p.set_defaults(func=cmd_identify)
+
+    p = sub.add_parser(
+        "feedforward",
+        help="the feedforward force of a model file for a reference",
+        description="Write the feedforward force u_ff = d^n/dt^n w_ff of MODEL (a model file written by "
+        "identify --json or diagnose --json) for the reference in REF (columns t, r, and rho or rho_1, "
+        "rho_2, ...), with one column per term.",
+    )
+    p.add_argument("model", metavar="MODEL", help="model file (JSON)")
+    p.add_argument("reference", metavar="REF", help="reference (.csv/.npz with t, r, rho)")
+    p.add_argument("--output", metavar="FILE", required=True, help="CSV with columns t, u_ff, u_<term>...")
+    p.add_argument("--variant", choices=("dynamic", "static", "lti"), default="dynamic",
+                   help="dynamic LPV (default, exact chain rule), static LPV, or LTI (rho frozen mid-range)")
+    p.set_defaults(func=cmd_feedforward)
+
+    p = sub.add_parser(
+        "export",
+        help="a lookup table of theta and its derivatives for a drive",
+        description="Write theta, theta' and theta'' of every term of MODEL on a grid over its rho "
+        "range and print the largest relative error of linear interpolation between the grid points.",
+    )
+    p.add_argument("model", metavar="MODEL", help="model file (JSON)")
+    p.add_argument("--output", metavar="FILE", required=True, help="CSV lookup table")
+    p.add_argument("--points", metavar="N", type=int, default=None,
+                   help="grid points (default 201; 51 per dimension for several scheduling variables)")
+    p.set_defaults(func=cmd_export)
 
     p = sub.add_parser(
         "diagnose",
@@ -153,8 +194,6 @@ class _Outputs:
         """Check an output path before any computation."""
         if path is None:
             return None
-        from lpvff.dataio import check_output_path
-
         spath = check_output_path(path, f"{flag} file")
         real = os.path.realpath(spath)
         if real in self._inputs:
@@ -255,9 +294,6 @@ def _fmt_params(params) -> str:
 def cmd_benchmark(args) -> int:
     outputs = _Outputs()
     json_path = outputs.declare("--json", args.json)
-
-    from lpvff.benchmark import run_benchmark
-
     result = _as_mapping(run_benchmark())
     text = _json_text(result)
     try:
@@ -297,48 +333,49 @@ def _finite(v) -> bool:
         return False
 
 
-def _weak_ranges(rho, excitation) -> str:
-    """``"a-b, c-d"``: the grid intervals whose snap excitation is below the threshold."""
-    rho, exc = np.asarray(rho, dtype=float), np.asarray(excitation, dtype=float)
-    if rho.size == 0 or rho.size != exc.size:
-        return ""
-    from lpvff.identification import WEAK_EXCITATION
-
-    weak = exc < WEAK_EXCITATION
-    parts, k = [], 0
-    while k < rho.size:
-        if weak[k]:
-            j = k
-            while j + 1 < rho.size and weak[j + 1]:
-                j += 1
-            parts.append(f"{rho[k]:.4g}-{rho[j]:.4g}")
-            k = j + 1
-        else:
-            k += 1
+def _weak_text(result) -> str:
+    """``"a-b, c-d"``: the rho intervals where a term is weakly excited (one scheduling variable)."""
+    parts = []
+    for name, ranges in (result.get("weakly_excited") or {}).items():
+        for lo, hi in ranges:
+            parts.append(f"{lo:.4g}-{hi:.4g}" + (f" ({name})" if name != "snap" else ""))
     return ", ".join(parts)
 
 
-def cmd_identify(args) -> int:
-    from lpvff.dataio import check_rho_spread, load_record
+def _warn(prog: str, message: str) -> None:
+    print(f"{prog}: warning: {' '.join(message.split())}", file=sys.stderr)
 
-    outputs = _Outputs(inputs=[args.data])
+
+def cmd_identify(args) -> int:
+    outputs = _Outputs(inputs=[args.data, args.model])
     json_path = outputs.declare("--json", args.json)
+    plot_path = outputs.declare("--plot", args.plot)
+    if plot_path and not plot_path.lower().endswith(".png"):
+        raise DataError(f"--plot {plot_path}: the figure is written as PNG; give a .png file name")
+    spec = ModelSpec.load(args.model) if args.model else ModelSpec.paper()
     record = load_record(args.data)
     check_rho_spread(record, "identify")
 
-    from lpvff.identification import identify_record
-
-    result = _as_mapping(identify_record(record, solver=args.solver))
+    ident, result = identify_record(record, spec=spec, solver=args.solver)
+    result = _as_mapping(result)
+    quality = result.get("fit_quality") or {}
+    if args.strict and quality and not quality.get("describes_data", True):
+        raise LpvffError(f"{args.data}: the model does not describe the data (normalised residual "
+                         f"{_num(quality.get('normalised_residual'))}, whiteness {_num(quality.get('whiteness'), '.2f')}); "
+                         "nothing written (--strict)")
     text = _json_text(result)
     try:
         if json_path:
             outputs.stage_text(json_path, text)
+        if plot_path:
+            fig = identification_figure(ident)
+            outputs.stage_with(plot_path, lambda p: fig.savefig(p, dpi=110, format="png"))
         outputs.commit()
     finally:
         outputs.discard()
 
     theta = result.get("theta", {}) or {}
-    print(f"identified dynamic-LPV feedforward from {args.data}")
+    print(f"identified feedforward from {args.data}: {', '.join(t.name for t in spec.terms)}")
     print(f"  samples n:                {result.get('n', record.n)}")
     print(f"  solver:                   {result.get('solver', args.solver)}")
     hp = _fmt_params(result.get("hyperparameters"))
@@ -346,20 +383,97 @@ def cmd_identify(args) -> int:
         print(f"  hyperparameters:          {hp}")
     if "log_marginal_likelihood" in result:
         print(f"  log marginal likelihood:  {_num(result['log_marginal_likelihood'], '.6g')}")
-    print(f"  theta velocity:           {_range(theta.get('velocity', []))}")
-    print(f"  theta acceleration:       {_range(theta.get('acceleration', []))}")
-    print(f"  theta snap:               {_range(theta.get('snap', []))}"
-          f"  (rho {_range(result.get('rho', []))})")
+    for name in theta:
+        print(f"  theta {name + ':':<19s}{_range(theta.get(name, []))}")
     method = result.get("method") or {}
     if method.get("name") == "lowpass":
         print(f"  noise handling:           same low-pass on w and y at {_num(method.get('cutoff_hz'), '.3g')} Hz, "
               f"every {method.get('decimation')}-th sample (position noise {_num(method.get('noise_std'), '.2g')} m)")
-    weak = _weak_ranges(result.get("rho", []), result.get("snap_excitation", []))
+    if int(method.get("experiments", 1)) > 1:
+        print(f"  experiments:              {method['experiments']} (integrals and filters restart at each)")
+    if quality:
+        print(f"  fit quality:              normalised residual {_num(quality.get('normalised_residual'), '.2g')}, "
+              f"whiteness {_num(quality.get('whiteness'), '.2f')}")
+    weak = _weak_text(result)
     if weak:
-        print(f"  weakly excited rho:       {weak}: the record hardly accelerates there, so theta snap "
+        print(f"  weakly excited rho:       {weak}: the record hardly excites the term there, so theta "
               f"is the prior's interpolation (chapter 6)")
-    if json_path:
-        print(f"wrote {json_path}")
+    for f in (result.get("faults") or {}).get("findings", []):
+        if f.get("action") in ("repaired", "split", "warned"):
+            _warn("lpvff identify", f"{args.data}: {f.get('message', '')}")
+    if quality and not quality.get("describes_data", True):
+        _warn("lpvff identify", f"{args.data}: the model does not describe the data: the residual is "
+              f"{_num(quality.get('normalised_residual'), '.2g')} of w and not white (whiteness "
+              f"{_num(quality.get('whiteness'), '.2f')}); an effect may be missing (try diagnose)")
+    for p in (json_path, plot_path):
+        if p:
+            print(f"wrote {p}")
+    return EXIT_OK
+
+
+RANGE_REFUSE = 0.05
+"""A reference that leaves the model's rho range by more than this fraction of the range is refused."""
+
+
+def _table_csv(columns, rows) -> str:
+    arr = np.asarray(rows, dtype=float)
+    if not np.all(np.isfinite(arr)):
+        r, c = np.argwhere(~np.isfinite(arr))[0]
+        raise LpvffError(f"the result has a non-finite value in column '{columns[c]}' at row {int(r)}; nothing written")
+    buf = io.StringIO()
+    buf.write(",".join(columns) + "\n")
+    np.savetxt(buf, arr, fmt="%.17g", delimiter=",")
+    return buf.getvalue()
+
+
+def cmd_feedforward(args) -> int:
+    outputs = _Outputs(inputs=[args.model, args.reference])
+    out_path = outputs.declare("--output", args.output)
+    model = load_model(args.model)
+    ref_rec = load_reference(args.reference)
+    rho = np.asarray(ref_rec.rho, dtype=float)
+    if (rho.ndim == 1) != (model.dim == 1) or (rho.ndim == 2 and rho.shape[1] != model.dim):
+        raise DataError(f"{args.reference}: the reference has {1 if rho.ndim == 1 else rho.shape[1]} scheduling "
+                        f"variable(s), the model {model.dim}")
+    outside = model.outside_range(rho)
+    if outside and not model._check_range(rho, RANGE_REFUSE):
+        raise DataError(f"{args.reference}: {outside}: more than {100 * RANGE_REFUSE:g} % beyond it, where "
+                        "theta is the prior's extrapolation; refused")
+    ref = Reference.from_samples(ref_rec.t, ref_rec.r, rho)
+    forces = model.force(ref, args.variant)
+    names = [t.name for t in model.spec.terms]
+    cols = ["t", "u_ff"] + [f"u_{n}" for n in names]
+    text = _table_csv(cols, np.column_stack([ref.t, forces["u_ff"]] + [forces[n] for n in names]))
+    try:
+        outputs.stage_text(out_path, text)
+        outputs.commit()
+    finally:
+        outputs.discard()
+    if outside:
+        _warn("lpvff feedforward", f"{args.reference}: {outside}")
+    u = forces["u_ff"]
+    print(f"feedforward ({args.variant}) of {args.model} for {args.reference}: {ref.t.size} samples, "
+          f"u_ff from {u.min():.4g} to {u.max():.4g}, rms {np.sqrt(np.mean(u**2)):.4g}")
+    for n in names:
+        print(f"  u_{n + ':':<14s} rms {np.sqrt(np.mean(forces[n] ** 2)):.4g}")
+    print(f"wrote {out_path}")
+    return EXIT_OK
+
+
+def cmd_export(args) -> int:
+    outputs = _Outputs(inputs=[args.model])
+    out_path = outputs.declare("--output", args.output)
+    model = load_model(args.model)
+    cols, rows, err = model.export_table(args.points)
+    text = _table_csv(cols, rows)
+    try:
+        outputs.stage_text(out_path, text)
+        outputs.commit()
+    finally:
+        outputs.discard()
+    print(f"lookup table of {args.model}: {rows.shape[0]} rows, columns {', '.join(cols)}")
+    print(f"largest relative error of linear interpolation between the grid points: {err:.3g}")
+    print(f"wrote {out_path}")
     return EXIT_OK
 
 
@@ -384,8 +498,6 @@ def _feedforward_csv(t, before, after, n_expected: int) -> str:
 
 
 def cmd_diagnose(args) -> int:
-    from lpvff.dataio import Record, check_rho_spread, load_record, load_reference
-
     outputs = _Outputs(inputs=[args.data, args.validation, args.reference])
     json_path = outputs.declare("--json", args.json)
     ff_path = outputs.declare("--feedforward", args.feedforward)
@@ -398,8 +510,6 @@ def cmd_diagnose(args) -> int:
         reference = load_reference(args.reference)
     else:
         reference = Record(t=record.t, r=record.r, rho=record.rho, u=None, y=None, source=record.source)
-
-    from lpvff.diagnosis import diagnose
 
     result = diagnose(record, validation=validation)
     summary = result.to_dict()

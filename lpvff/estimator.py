@@ -45,8 +45,10 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy import linalg, optimize
 
-from .errors import SolverError
+from . import functions
 from .basis import HilbertBasis
+from .errors import SolverError
+from .functions import ParameterFunction
 from .kernels import ConstantKernel, Kernel, SquaredExponential
 
 EXACT_MAX_N = 20000
@@ -530,6 +532,22 @@ class KernelEstimator:
         """Log marginal likelihood of the data in physical units of w."""
         return float(self.log_marginal_likelihood_value_ - self.N_ * np.log(self.w_scale_))
 
+    def parameter_function(self, name: str) -> ParameterFunction:
+        """The posterior mean of ``theta_name`` as a :class:`~lpvff.functions.ParameterFunction`.
+
+        Constant kernels give a constant, weight-space terms their basis weights, function-space
+        terms (exact solver) the representer ``sum_n c_n k(rho, rho_n)``; all in physical units,
+        so ``parameter_function(name)(rho, d)`` equals ``predict(name, rho, d)``.
+        """
+        b = self._block(name)
+        unit = self.w_scale_ / b.scale
+        if not b.function_space:
+            if b.basis is None:
+                return functions.constant(float(self.weight_mean_[b.columns][0] * unit),
+                                          1 if np.ndim(self.rho_) == 1 else int(np.shape(self.rho_)[1]))
+            return functions.BasisExpansion(b.basis, self.weight_mean_[b.columns] * unit)
+        return functions.Representer(b.kernel, np.array(self.rho_, copy=True), b.regressor * self.alpha_ * unit)
+
 
 # --------------------------------------------------- hyperparameter uncertainty
 @dataclass
@@ -564,6 +582,11 @@ class LengthScaleMixture:
         """Mixture of the components' smoothers applied to another target ``w`` (weights kept)."""
         parts = [(wk, c.predict_for(w, name, rho_star)) for wk, c in self._active()]
         return sum(wk * m for wk, m in parts) / sum(wk for wk, _ in parts)
+
+    def parameter_function(self, name: str) -> ParameterFunction:
+        """The mixture's posterior mean of ``theta_name`` (a :class:`~lpvff.functions.Mixture`)."""
+        active = self._active()
+        return functions.mixture([wk for wk, _ in active], [c.parameter_function(name) for _, c in active])
 
     @property
     def effective_components(self) -> float:

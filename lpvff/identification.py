@@ -1,18 +1,32 @@
-"""Procedure 1 of the paper: identify the dynamic-LPV feedforward from closed-loop data.
+"""Identification of a feedforward model from closed-loop data (paper Procedure 1 and its noisy variants).
 
-In ``w = iint u dt^2`` the model of the contract (paper eq. 23a with ``y`` for ``r``):
+In ``w = I^n u`` (the n-fold integral of the force; n = 2 for the paper's plant) a model spec
+(:class:`lpvff.model.ModelSpec`) declares ``w = sum_i theta_i(rho) psi_i y + e``; one
+:class:`~lpvff.estimator.KernelEstimator` estimates every theta_i, hyperparameters by marginal
+likelihood.  Three ways of handling the measurement (``method``):
 
-    w = theta_velocity * int(y - y0) + theta_acceleration * (y - y0) + theta_snap(rho) * d2y/dt2
+``raw``
+    Procedure 1 literally: every sample, ``y''`` by central differences (``cutoff`` [Hz]
+    optionally low-passes ``y`` before it is differentiated).
+``lowpass`` (default)
+    the *same* zero-phase Butterworth low-pass ``L`` on ``w`` and on every regressor (the model is
+    linear in its regressors, so ``L w = sum theta_i L psi_i y`` up to the slow variation of
+    theta(rho(t))), the filter's edge transients dropped and the record decimated to the filter's
+    bandwidth, so that the equation error is nearly white at the new rate and the posterior band is
+    honest.  The cutoff comes from the record's own noise level (:func:`lpvff.signals.choose_cutoff`).
+    When differentiation costs nothing (noise in ``y''`` below :data:`RAW_NOISE_LIMIT` of its RMS) the
+    record is used raw.  Book chapter 6.
+``filtered_output``
+    the paper's Remark 7 literally: only ``y`` is low-passed before it is differentiated.
 
-``y0 = y(t0)``: a record that starts at rest at a position ``y0`` has
-``w(t0) = theta_acceleration y0`` and ``w'(t0) = theta_velocity y0`` in the model,
-while the computed double integral starts at zero; measuring ``y`` and its
-integral from ``y0`` removes exactly that mismatch (for constant velocity and
-acceleration parameters).
+Records of several experiments (``experiment``) are handled one experiment at a time: integrals,
+derivatives, filters and ``w`` restart at every boundary, and the fitted samples are stacked.
+Noisy records get a constant nuisance column per experiment (``nuisance_offset_k``): the regressors
+measure ``y`` from its first sample, which carries a noise sample.
 
-Kernels: constant (all-ones) kernels for the velocity and acceleration parameters
-and a squared-exponential kernel in rho for the snap parameter (Section 5.2),
-hyperparameters by marginal likelihood.
+The result, :class:`Identification`, holds the fitted estimator (and the length-scale mixture when
+an SE term's length scale is integrated out), what was done to the data (:class:`Processing`), and
+gives the :class:`lpvff.model.FeedforwardModel` and the contract's JSON.
 """
 from __future__ import annotations
 
@@ -21,165 +35,439 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import signals
-from .errors import LpvffError
-from .estimator import KernelEstimator
-from .feedforward import ParameterFunction, paper_feedforwards
+from .errors import DataError, LpvffError
+from .estimator import KernelEstimator, LengthScaleMixture, integrate_length_scale
+from .feedforward import section52
 from .kernels import ConstantKernel, SquaredExponential
+from .model import FeedforwardModel, ModelSpec, nfold_integral, regressors as model_regressors
 
-TERMS = ("velocity", "acceleration", "snap")
+METHODS = ("lowpass", "raw", "filtered_output")
+RAW_NOISE_LIMIT = 1e-3
+"""Below this ratio of acceleration noise to acceleration RMS the record is used unfiltered."""
+MIN_FIT_SAMPLES = 40
+"""Decimation never leaves fewer samples than this per experiment."""
+LENGTH_SCALE_GRID = 13
+"""Grid points of log(length scale) over its bounds when an SE length scale is integrated out."""
+WEAK_EXCITATION = 0.1
+"""Where a term's information density is below this fraction of its peak, theta rests on the prior."""
+NUISANCE = "nuisance_offset"
 
 
 def paper_regressors(t, y, cutoff: float | None = None) -> dict:
-    """Regressors ``psi_i y`` of eq. (23a): ``int(y - y0)``, ``y - y0`` and ``d2y/dt2``."""
+    """Regressors ``psi_i y`` of eq. (23a): ``int(y - y0)``, ``y - y0`` and ``d2y/dt2`` (the paper's spec)."""
     y = np.asarray(y, dtype=float)
-    ys = signals.lowpass(t, y, cutoff)
-    dev = y - y[0]
-    return {
-        "velocity": signals.integral(t, dev),
-        "acceleration": dev,
-        "snap": signals.second_derivative(t, ys),
-    }
+    return model_regressors(ModelSpec.paper(), t, y, smooth=signals.lowpass(t, y, cutoff))
 
 
-def default_kernels(rho) -> dict:
-    """Constant kernels for velocity and acceleration, SE in rho for snap (normalised units)."""
-    span = float(np.ptp(rho))
-    return {
-        "velocity": ConstantKernel(1e-2, (1e-14, 1e6)),
-        "acceleration": ConstantKernel(1.0, (1e-14, 1e6)),
-        "snap": SquaredExponential(1e-6, span / 2, (1e-16, 1e4), (span / 50, 20 * span)),
-    }
+def default_kernels(spec: ModelSpec, rho) -> dict:
+    """Prior of every parameter, in the estimator's normalised units (see :class:`KernelEstimator`).
+
+    Constant terms get an all-ones kernel with a wide variance range; SE terms a squared
+    exponential in rho whose length scale may range from 1/50 to 20 times the data's rho span
+    (one length scale per scheduling dimension).
+    """
+    rho = np.asarray(rho, dtype=float)
+    span = np.ptp(rho, axis=0)
+    out = {}
+    for term in spec.terms:
+        for col in term.columns:
+            if term.kernel == "constant":
+                out[col] = ConstantKernel(1e-2 if term.order == -1 else 1.0, (1e-14, 1e6))
+            else:
+                if rho.ndim == 1:
+                    s = float(span)
+                    out[col] = SquaredExponential(1e-6, s / 2, (1e-16, 1e4), (s / 50, 20 * s))
+                else:
+                    s = np.where(span > 0, span, 1.0)
+                    out[col] = SquaredExponential(1e-6, s / 2, (1e-16, 1e4),
+                                                  (float(s.min()) / 50, 20 * float(s.max())))
+    return out
 
 
-@dataclass
-class IdentifiedFeedforward:
-    """Result of :func:`identify`: the fitted estimator and the parameters it implies."""
+# ------------------------------------------------------------------- the result
+@dataclass(frozen=True)
+class Processing:
+    """What was done to the record before fitting."""
 
+    method: str                       # "raw", "lowpass" or "filtered_output"
+    cutoff_hz: float | None           # low-pass cutoff (None: unfiltered)
+    decimation: int                   # every q-th sample fitted
+    noise_std: float                  # measured position noise [m]
+    sample_index: np.ndarray = field(repr=False)   # fitted samples (indices into the record)
+    experiments: int = 1
+    equations: int | None = None      # equations fitted when they are not the samples (instrumental variables)
+
+    def to_dict(self) -> dict:
+        return {"name": self.method, "cutoff_hz": self.cutoff_hz, "decimation": int(self.decimation),
+                "fitted_samples": int(self.sample_index.size), "noise_std": float(self.noise_std),
+                "experiments": int(self.experiments),
+                **({"equations": int(self.equations)} if self.equations is not None else {})}
+
+
+@dataclass(frozen=True)
+class Identification:
+    """An identified feedforward: spec, fitted estimator (and mixture), processing, fitted data."""
+
+    spec: ModelSpec
     estimator: KernelEstimator
+    mixture: LengthScaleMixture | None
+    processing: Processing
     rho_range: tuple
-    w: np.ndarray = field(repr=False)
-    regressors: dict = field(repr=False)
-    mixture: object = field(default=None, repr=False)   # LengthScaleMixture, when the length scale is integrated out
+    rho: np.ndarray = field(repr=False)          # scheduling variable at the fitted samples
+    w: np.ndarray = field(repr=False)            # (filtered) w at the fitted samples
+    regressors: dict = field(repr=False)         # (filtered) regressors at the fitted samples
 
     @property
     def posterior(self):
-        """What ``theta`` comes from: the length-scale mixture if there is one, else the estimator."""
+        """Where theta comes from: the length-scale mixture if there is one, else the estimator."""
         return self.mixture if self.mixture is not None else self.estimator
 
-    def theta(self, name: str, rho, derivative: int = 0, return_std: bool = False):
+    def theta(self, name: str, rho, derivative=0, return_std: bool = False):
         return self.posterior.predict(name, rho, derivative, return_std)
 
     @property
+    def model(self) -> FeedforwardModel:
+        """The identified :class:`~lpvff.model.FeedforwardModel` (posterior means; nuisance columns dropped)."""
+        post = self.posterior
+        return FeedforwardModel(self.spec, {c: post.parameter_function(c) for c in self.spec.columns},
+                                self.rho_range)
+
+    def feedforwards(self, rho_bar=0.5) -> dict:
+        """The three feedforwards of Section 5.2 for the simulator: ``lti``, ``static_lpv``, ``dynamic_lpv``."""
+        return section52(self.model, rho_bar)
+
+    def grid(self, n: int = 101) -> np.ndarray:
+        if np.ndim(self.rho) > 1:
+            raise LpvffError("grid() is for one scheduling variable; use rho_range")
+        return np.linspace(*self.rho_range, n)
+
+    # the paper's names, for the paper's spec
+    @property
     def theta_velocity(self) -> float:
-        return float(self.theta("velocity", [self.rho_range[0]])[0])
+        return float(self.theta("velocity", self.rho[:1])[0])
 
     @property
     def theta_acceleration(self) -> float:
-        return float(self.theta("acceleration", [self.rho_range[0]])[0])
+        return float(self.theta("acceleration", self.rho[:1])[0])
 
-    def snap_function(self) -> ParameterFunction:
-        """theta_snap(rho) with its derivatives from the representer theorem."""
-        post = self.posterior
-        return ParameterFunction(lambda rho, d: post.predict("snap", rho, d))
+    def snap_function(self):
+        return self.posterior.parameter_function("snap")
 
-    def feedforwards(self, rho_bar: float = 0.5) -> dict:
-        return paper_feedforwards(self.theta_velocity, self.theta_acceleration, self.snap_function(), rho_bar)
+    @property
+    def cutoff(self):
+        return self.processing.cutoff_hz
 
-    def grid(self, n: int = 101) -> np.ndarray:
-        return np.linspace(*self.rho_range, n)
+    @property
+    def decimation(self) -> int:
+        return self.processing.decimation
+
+    @property
+    def sample_index(self) -> np.ndarray:
+        return self.processing.sample_index
 
 
-METHODS = ("lowpass", "raw")
+# ------------------------------------------------------------------ experiments
+def experiment_slices(n: int, experiment=None) -> list[slice]:
+    """Contiguous row ranges of the experiments (one slice when ``experiment`` is None)."""
+    if experiment is None:
+        return [slice(0, n)]
+    e = np.asarray(experiment)
+    if e.shape != (n,):
+        raise DataError(f"the experiment column has {e.size} rows, the record {n}")
+    cuts = np.flatnonzero(e[1:] != e[:-1]) + 1
+    edges = np.concatenate([[0], cuts, [n]])
+    seen = set()
+    for a in edges[:-1]:
+        label = e[a].item()
+        if label in seen:
+            raise DataError(f"the rows of an experiment must be contiguous: experiment {label} comes back at row {int(a)}")
+        seen.add(label)
+    return [slice(int(a), int(b)) for a, b in zip(edges[:-1], edges[1:])]
 
 
-def identify(t, u, y, rho, *, method: str = "lowpass", solver: str = "scalable", w=None,
-             cutoff: float | None = None, kernels: dict | None = None, n_restarts: int = 2,
-             random_state: int = 0) -> IdentifiedFeedforward:
-    """Identify ``theta_velocity``, ``theta_acceleration`` and ``theta_snap(rho)`` from a record.
+def _pooled_noise(y, parts) -> float:
+    var, n = 0.0, 0
+    for s in parts:
+        if s.stop - s.start >= 20:
+            var += signals.noise_std(y[s]) ** 2 * (s.stop - s.start)
+            n += s.stop - s.start
+    return float(np.sqrt(var / n)) if n else 0.0
 
-    ``method="lowpass"`` (default, robust to measurement noise; book chapter 6) filters
-    ``w`` and ``y`` with the same zero-phase low-pass, its cutoff chosen from the
-    record's noise level, and decimates to the filter's bandwidth: see
-    :func:`lpvff.noise.identify_lowpass`.  ``method="raw"`` is Procedure 1 literally:
-    every sample, ``y''`` by central differences (``cutoff`` [Hz] optionally low-passes
-    ``y`` before it is differentiated).  ``w`` may be given (e.g. the simulator's
-    exact double integral); otherwise it is :func:`lpvff.signals.double_integral` of ``u``.
-    """
-    if method == "lowpass":
-        from .noise import identify_lowpass   # noise builds on this module
 
-        return identify_lowpass(t, u, y, rho, cutoff=cutoff, w=w, solver=solver, kernels=kernels,
-                                n_restarts=n_restarts, random_state=random_state)
-    if method != "raw":
-        raise LpvffError(f"method must be one of {METHODS}, got {method!r}")
-    t = np.asarray(t, dtype=float)
+def _check(t, u, y, rho):
+    t, u, y = (np.asarray(a, dtype=float) for a in (t, u, y))
     rho = np.asarray(rho, dtype=float)
-    w = signals.double_integral(t, u) if w is None else np.asarray(w, dtype=float)
-    reg = paper_regressors(t, y, cutoff)
-    est = KernelEstimator(kernels or default_kernels(rho), solver=solver, noise_variance=1e-6,
+    if not (t.ndim == u.ndim == y.ndim == 1) or not (t.size == u.size == y.size == rho.shape[0]):
+        raise DataError("t, u, y and rho must have one row per sample (one realisation)")
+    if rho.ndim not in (1, 2):
+        raise DataError(f"rho must be (N,) or (N, d), got shape {rho.shape}")
+    return t, u, y, rho
+
+
+def _rho_range(rho) -> tuple:
+    if rho.ndim == 1:
+        return float(rho.min()), float(rho.max())
+    return tuple((float(a), float(b)) for a, b in zip(rho.min(axis=0), rho.max(axis=0)))
+
+
+# ------------------------------------------------------------------ identify
+def identify(t, u, y, rho, *, spec: ModelSpec | None = None, experiment=None, method: str = "lowpass",
+             solver: str = "scalable", w=None, cutoff: float | None = None, sigma: float | None = None,
+             kernels: dict | None = None, decimate: bool = True, spacing: float = 1.0, edge: float = 1.0,
+             order: int = 4, integrate: bool = True, n_restarts: int = 2, random_state: int = 0
+             ) -> Identification:
+    """Identify the feedforward model ``spec`` (default: the paper's eq. 23a) from a closed-loop record.
+
+    ``t, u, y`` are (N,), ``rho`` (N,) or (N, d); ``experiment`` an optional (N,) label per row.
+    ``w`` may be given (e.g. the simulator's exact double integral); otherwise it is the n-fold
+    integral of ``u`` per experiment.  ``method``: see the module docstring.  ``cutoff`` [Hz] fixes
+    the low-pass (``lowpass``/``filtered_output``) or pre-filters ``y`` (``raw``); ``sigma`` the
+    noise level; ``decimate``/``spacing`` the thinning (every ``spacing * fs / (2 cutoff)``-th
+    sample), ``edge`` the cutoff periods dropped at each end of every experiment.  With
+    ``integrate`` the length scale of a one-dimensional SE term is integrated out of the posterior
+    (noisy fits only; :func:`lpvff.estimator.integrate_length_scale`).
+    """
+    spec = spec or ModelSpec.paper()
+    if method not in METHODS:
+        raise LpvffError(f"method must be one of {METHODS}, got {method!r}")
+    t, u, y, rho = _check(t, u, y, rho)
+    parts = experiment_slices(t.size, experiment)
+    for s in parts:
+        if s.stop - s.start < 10:
+            raise DataError(f"experiment at rows {s.start}-{s.stop - 1} has {s.stop - s.start} samples; at least 10 needed")
+    if w is None:
+        w = np.concatenate([nfold_integral(t[s], u[s], spec.integrations) for s in parts])
+    else:
+        w = np.asarray(w, dtype=float)
+    if any(c.startswith(NUISANCE) for c in spec.columns):
+        raise LpvffError(f"term names starting with '{NUISANCE}' are reserved")
+    Ts = signals.sample_time(t[parts[0]])
+    sig = _pooled_noise(y, parts) if sigma is None else float(sigma)
+
+    if method == "lowpass" and cutoff is None:
+        # noise in the acceleration regressor relative to its signal: the three-point stencil turns
+        # white position noise sigma into sqrt(6) sigma / Ts^2 of acceleration noise
+        acc = np.concatenate([signals.second_derivative(t[s], y[s] - y[s][0])[1:-1] for s in parts])
+        rel = np.sqrt(6) * sig / Ts**2 / max(float(np.sqrt(np.mean(acc**2))), 1e-300)
+        if rel < RAW_NOISE_LIMIT:
+            return _fit_raw(spec, t, y, rho, w, parts, None, sig, solver, kernels, n_restarts, random_state)
+        longest = max(parts, key=lambda s: s.stop - s.start)
+        cutoff = signals.choose_cutoff(t[longest], y[longest], sig)
+    if method == "raw":
+        return _fit_raw(spec, t, y, rho, w, parts, cutoff, sig, solver, kernels, n_restarts, random_state)
+    if method == "filtered_output" and cutoff is None:
+        longest = max(parts, key=lambda s: s.stop - s.start)
+        cutoff = signals.choose_cutoff(t[longest], y[longest], sig)
+    if not 0 < cutoff < 0.5 / Ts:
+        raise DataError(f"cutoff {cutoff:g} Hz must lie between 0 and the Nyquist frequency {0.5 / Ts:g} Hz")
+
+    idx, W, REG, nuis = [], [], {c: [] for c in spec.columns}, []
+    for k, s in enumerate(parts):
+        ts, ys, ws = t[s], y[s], w[s]
+        n_e = ts.size
+        if method == "filtered_output":
+            reg = model_regressors(spec, ts, ys, smooth=signals.lowpass(ts, ys, cutoff, order))
+            keep = np.arange(n_e)
+            wf = ws
+        else:
+            dev = signals.lowpass(ts, ys - ys[0], cutoff, order)
+            reg = model_regressors(spec, ts, dev + ys[0], smooth=dev + ys[0], origin=ys[0])
+            reg = {c: (signals.lowpass(ts, v, cutoff, order) if spec.term(_term_of(spec, c)).order is None else v)
+                   for c, v in reg.items()}
+            wf = signals.lowpass(ts, ws, cutoff, order)
+            q = max(1, int(round(spacing * max(1, int(np.floor(1 / (2 * cutoff * Ts))))))) if decimate else 1
+            # drop the filter's edge transients, where filtering does not commute with the integral and
+            # the derivative of the regressors (a record that starts and ends at rest loses nothing)
+            trim = max(1, int(np.ceil(edge / (cutoff * Ts))))
+            trim = min(trim, max(1, (n_e - 2 * MIN_FIT_SAMPLES) // 2))
+            q = min(q, max(1, (n_e - 2 * trim) // MIN_FIT_SAMPLES))
+            keep = np.arange(trim, n_e - trim)[::q]
+        idx.append(s.start + keep)
+        W.append(wf[keep])
+        for c in spec.columns:
+            REG[c].append(reg[c][keep])
+        nuis.append(k * np.ones(keep.size, dtype=int))
+    idx = np.concatenate(idx)
+    q_used = int(np.median(np.diff(idx))) if idx.size > 1 else 1
+    proc = Processing(method, float(cutoff), q_used if method == "lowpass" else 1, sig, idx, len(parts))
+    lab = np.concatenate(nuis)
+    reg = {c: np.concatenate(v) for c, v in REG.items()}
+    for k in range(len(parts)):
+        reg[f"{NUISANCE}_{k}" if len(parts) > 1 else NUISANCE] = (lab == k).astype(float)
+    return _fit(spec, rho[idx], reg, np.concatenate(W), proc, _rho_range(rho), solver, kernels,
+                n_restarts, random_state, integrate, noisy=True)
+
+
+def _term_of(spec: ModelSpec, column: str) -> str:
+    for term in spec.terms:
+        if column in term.columns:
+            return term.name
+    raise KeyError(column)
+
+
+def _fit_raw(spec, t, y, rho, w, parts, cutoff, sig, solver, kernels, n_restarts, random_state):
+    regs = [model_regressors(spec, t[s], y[s], smooth=signals.lowpass(t[s], y[s], cutoff)) for s in parts]
+    reg = {c: np.concatenate([r[c] for r in regs]) for c in spec.columns}
+    proc = Processing("raw", cutoff, 1, sig, np.arange(t.size), len(parts))
+    return _fit(spec, rho, reg, w, proc, _rho_range(rho), solver, kernels, n_restarts, random_state,
+                integrate=False, noisy=False)
+
+
+def _fit(spec, rho, reg, w, proc, rho_range, solver, kernels, n_restarts, random_state, integrate, noisy):
+    ks = dict(kernels) if kernels else default_kernels(spec, rho)
+    for c in reg:
+        if c.startswith(NUISANCE) and c not in ks:
+            ks[c] = ConstantKernel(1e-6, (1e-16, 1e6))
+    missing = [c for c in reg if c not in ks]
+    if missing:
+        raise LpvffError(f"no kernel for {', '.join(missing)}")
+    reg = {c: reg[c] for c in ks}
+    # noise-free records: the estimator's noise floor (1e-12 of mean(w^2)) keeps the factorisations
+    # well posed; a filtered noisy record may sit below it, so the floor is lowered there
+    est = KernelEstimator(ks, solver=solver, noise_variance=1e-4 if noisy else 1e-6,
+                          noise_variance_bounds=(1e-20, 10.0) if noisy else (1e-12, 10.0),
                           n_restarts=n_restarts, random_state=random_state)
     est.fit(rho, reg, w)
-    return IdentifiedFeedforward(est, (float(rho.min()), float(rho.max())), w, reg)
+    mixture = None
+    se = [c for c in spec.columns if isinstance(est.kernels.get(c), SquaredExponential)]
+    if integrate and noisy and len(se) == 1 and np.ndim(rho) == 1:
+        # the length scale is poorly determined where the record hardly excites the term:
+        # integrate it out rather than plug in its most likely value (chapter 6)
+        mixture = integrate_length_scale(est, rho, reg, w, se[0], n_grid=LENGTH_SCALE_GRID)
+    return Identification(spec, est, mixture, proc, rho_range, rho, w, reg)
 
 
-WEAK_EXCITATION = 0.1
-"""Where the snap information density is below this fraction of its peak, theta_snap rests on the prior."""
+# ----------------------------------------------------------------- diagnostics
+def excitation(ident: Identification, name: str, rho_grid, width: float | None = None) -> np.ndarray:
+    """Information density of the data about ``theta_name`` along rho, relative to its peak (one dimension).
 
-
-def snap_excitation(model: IdentifiedFeedforward, rho_grid, width: float | None = None) -> np.ndarray:
-    """Information density of the data about ``theta_snap`` along rho, relative to its peak.
-
-    ``sum_n K(rho_n - rho) phi_snap[n]^2`` over the fitted samples (binned to the grid) with a Gaussian window
-    ``K`` of standard deviation ``width`` (default 1/15 of the data's rho range): the
-    curvature that the data add to the log-likelihood of ``theta_snap(rho)``.
-    ``theta_snap`` is informed only where the record accelerates; where this is below
-    :data:`WEAK_EXCITATION` the estimate is an interpolation by the prior and its band is
-    not to be trusted (book chapter 6).
+    ``sum_n K(rho_n - rho) phi_name[n]^2`` over the fitted samples (binned to the grid) with a
+    Gaussian window of standard deviation ``width`` (default 1/15 of the data's rho range): the
+    curvature that the data add to the log-likelihood of ``theta_name(rho)``.  Where this is below
+    :data:`WEAK_EXCITATION` the estimate is the prior's interpolation and its band is not to be
+    trusted (book chapter 6).
     """
     grid = np.asarray(rho_grid, dtype=float)
-    rho = np.asarray(model.estimator.rho_, dtype=float)
-    phi2 = np.asarray(model.regressors["snap"], dtype=float) ** 2
+    rho = np.asarray(ident.rho, dtype=float)
+    if rho.ndim != 1:
+        raise LpvffError("excitation along rho is computed for one scheduling variable")
+    phi2 = np.asarray(ident.regressors[name], dtype=float) ** 2
     h = float(width) if width is not None else max(float(np.ptp(rho)), 1e-12) / 15
-    # O(N): the samples' phi^2 summed into the grid's cells, then smoothed over the grid
     edges = np.concatenate([[-np.inf], (grid[1:] + grid[:-1]) / 2, [np.inf]])
     cells = np.bincount(np.searchsorted(edges, rho, side="right") - 1, weights=phi2, minlength=grid.size)
     dens = np.exp(-0.5 * ((grid[:, None] - grid[None, :]) / h) ** 2) @ cells
     return dens / dens.max() if dens.max() > 0 else dens
 
 
-def identify_record(record, solver: str = "scalable") -> dict:
-    """The ``identify`` command: fit a :class:`~lpvff.dataio.Record` and return the contract's JSON.
+def snap_excitation(ident: Identification, rho_grid, width: float | None = None) -> np.ndarray:
+    """:func:`excitation` of the paper's snap term."""
+    return excitation(ident, "snap", rho_grid, width)
 
-    Beyond the contract's keys: ``theta_std`` (posterior standard deviations on the grid),
-    ``snap_excitation`` (:func:`snap_excitation`) and ``method`` (the noise handling chosen:
-    ``lowpass`` with its cutoff and decimation, or ``raw``, and the measured noise level) and,
-    when the snap length scale was integrated out, ``snap_length_scale_posterior``.
+
+FIT_WARN_RESIDUAL = 1e-2
+"""``fit_quality`` warns when the normalised residual of w exceeds this and the residual is not white."""
+FIT_WARN_WHITENESS = 0.5
+
+
+def fit_quality(ident: Identification) -> dict:
+    """How well the model describes the data it was fitted to (issue 12: the fit checks itself).
+
+    ``normalised_residual`` ``||w - w_hat|| / ||w||`` on the fitted samples; ``lag1`` the residual's
+    lag-1 autocorrelation and ``whiteness`` the fraction of its first 20 autocorrelations outside
+    the 95 % band of white noise (``+-1.96 / sqrt(N)``: about 0.05 for white residuals, near 1 for a
+    systematic remainder); ``relative_spread`` the median posterior standard deviation over |theta|
+    of each rho-dependent term where the record excites it.  ``describes_data`` is False when the
+    residual is both large (> :data:`FIT_WARN_RESIDUAL`) and far from white
+    (whiteness > :data:`FIT_WARN_WHITENESS`): a remainder the model has no term for.
     """
-    from .noise import noise_std
+    est = ident.estimator
+    r = np.asarray(est.residual_, dtype=float)
+    w = np.asarray(ident.w, dtype=float)
+    nres = float(np.linalg.norm(r) / max(np.linalg.norm(w), 1e-300))
+    rc = r - r.mean()
+    den = float(rc @ rc) or 1.0
+    lags = [float(rc[k:] @ rc[:-k]) / den for k in range(1, min(21, rc.size // 4))]
+    band = 1.96 / np.sqrt(max(rc.size, 1))
+    white = float(np.mean(np.abs(lags) > band)) if lags else 0.0
+    spread = {}
+    if np.ndim(ident.rho) == 1:
+        grid = ident.grid(101)
+        for c in ident.spec.columns:
+            if isinstance(est.kernels.get(c), SquaredExponential):
+                m, sd = ident.theta(c, grid, return_std=True)
+                ok = excitation(ident, c, grid) >= WEAK_EXCITATION
+                spread[c] = float(np.median(sd[ok] / np.maximum(np.abs(m[ok]), 1e-300))) if ok.any() else None
+    return {"normalised_residual": nres, "lag1": lags[0] if lags else 0.0, "whiteness": white,
+            "relative_spread": spread,
+            "describes_data": not (nres > FIT_WARN_RESIDUAL and white > FIT_WARN_WHITENESS),
+            "thresholds": {"normalised_residual": FIT_WARN_RESIDUAL, "whiteness": FIT_WARN_WHITENESS}}
 
-    model = identify(record.t, record.u, record.y, record.rho, solver=solver)
-    rho = model.grid(101)
-    est = model.estimator
-    cutoff = getattr(model, "cutoff", None)
-    out = {
-        "rho": rho.tolist(),
-        "theta": {
-            "velocity": np.full(rho.size, model.theta_velocity).tolist(),
-            "acceleration": np.full(rho.size, model.theta_acceleration).tolist(),
-            "snap": model.theta("snap", rho).tolist(),
-        },
-        "theta_std": {name: model.theta(name, rho, return_std=True)[1].tolist() for name in TERMS},
-        "snap_excitation": snap_excitation(model, rho).tolist(),
-        "method": {"name": "raw" if cutoff is None else "lowpass", "cutoff_hz": cutoff,
-                   "decimation": int(getattr(model, "decimation", 1)),
-                   "fitted_samples": int(est.N_), "noise_std": noise_std(record.y)},
+
+def _weak_ranges(rho, excitation_values) -> list:
+    weak = np.asarray(excitation_values) < WEAK_EXCITATION
+    out, k = [], 0
+    while k < rho.size:
+        if weak[k]:
+            j = k
+            while j + 1 < rho.size and weak[j + 1]:
+                j += 1
+            out.append([float(rho[k]), float(rho[j])])
+            k = j + 1
+        else:
+            k += 1
+    return out
+
+
+def to_json(ident: Identification, n: int | None = None) -> dict:
+    """The ``identify`` command's JSON (the contract's keys) and the model file's ``model`` section.
+
+    Beyond the contract: ``theta_std`` (posterior standard deviations on the grid), ``excitation``
+    and ``weakly_excited`` (per one-dimensional SE term), ``method`` (the processing),
+    ``fit_quality``, ``snap_length_scale_posterior`` when a length scale was integrated out, and
+    ``model`` (:meth:`lpvff.model.FeedforwardModel.to_dict`: everything needed to rebuild theta).
+    """
+    est = ident.estimator
+    model = ident.model
+    out = {}
+    if np.ndim(ident.rho) == 1:
+        rho = ident.grid(101)
+        out["rho"] = rho.tolist()
+        out["theta"], out["theta_std"] = {}, {}
+        for c in ident.spec.columns:
+            m, sd = ident.theta(c, rho, return_std=True)
+            out["theta"][c], out["theta_std"][c] = m.tolist(), sd.tolist()
+        exc = {c: excitation(ident, c, rho) for c in ident.spec.columns
+               if isinstance(est.kernels.get(c), SquaredExponential)}
+        out["excitation"] = {c: e.tolist() for c, e in exc.items()}
+        out["weakly_excited"] = {c: _weak_ranges(rho, e) for c, e in exc.items()}
+        if "snap" in exc:
+            out["snap_excitation"] = exc["snap"].tolist()
+    else:
+        d = ident.rho.shape[1]
+        axes = [np.linspace(lo, hi, 21) for lo, hi in ident.rho_range]
+        mesh = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, d)
+        out["rho"] = mesh.tolist()
+        out["theta"], out["theta_std"] = {}, {}
+        for c in ident.spec.columns:
+            m, sd = ident.theta(c, mesh, return_std=True)
+            out["theta"][c], out["theta_std"][c] = m.tolist(), sd.tolist()
+    out.update({
         "hyperparameters": est.hyperparameters(),
         "log_marginal_likelihood": est.log_marginal_likelihood_physical(),
-        "solver": solver,
-        "n": int(record.n),
-    }
-    if model.mixture is not None:
-        # theta and theta_std above come from the mixture over the snap length scale
-        out["snap_length_scale_posterior"] = {"length_scale": model.mixture.length_scales.tolist(),
-                                              "weight": model.mixture.weights.tolist()}
+        "solver": est.solver,
+        "n": int(n if n is not None else ident.processing.sample_index.size),
+        "method": ident.processing.to_dict(),
+        "fit_quality": fit_quality(ident),
+    })
+    if ident.mixture is not None:
+        out[f"{ident.mixture.term}_length_scale_posterior"] = {
+            "length_scale": ident.mixture.length_scales.tolist(), "weight": ident.mixture.weights.tolist()}
+    out["model"] = model.to_dict()
     return out
+
+
+def identify_record(record, spec: ModelSpec | None = None, solver: str = "scalable"):
+    """The ``identify`` command's computation on a :class:`~lpvff.dataio.Record`: ``(Identification, JSON dict)``."""
+    ident = identify(record.t, record.u, record.y, record.rho, spec=spec, experiment=record.experiment,
+                     solver=solver)
+    return ident, to_json(ident, n=record.n)

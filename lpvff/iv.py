@@ -3,7 +3,7 @@
 With the measured position ``y = y_true + n`` in the regressors, the equation error of the
 model in ``w`` is ``e = -(theta_a n + theta_snap(rho) n'' + theta_v int n)``: it sits inside
 the regressors, and least squares (and its kernel-regularised form) is biased towards zero
-(errors in variables; :mod:`lpvff.noise`).  Instruments are signals correlated with the
+(errors in variables; :mod:`lpvff.noise_study`).  Instruments are signals correlated with the
 noise-free regressors but not with ``n`` (Soderstrom and Stoica 1989): built here from the
 reference ``r``, which the noise does not reach.
 
@@ -29,10 +29,13 @@ import numpy as np
 from scipy import linalg, signal, sparse
 
 from . import signals
-from .errors import DataError
 from .basis import HilbertBasis
+from .errors import DataError
 from .estimator import KernelEstimator, integrate_length_scale
-from .identification import IdentifiedFeedforward, paper_regressors
+from .identification import (LENGTH_SCALE_GRID, NUISANCE, Identification, Processing, default_kernels,
+                             paper_regressors)
+from .kernels import ConstantKernel
+from .model import ModelSpec
 
 
 def reference_instruments(t, r, n_filters: int = 3, filter_hz: float = 3.0) -> list:
@@ -83,19 +86,18 @@ def _whitening(U, theta_a: float, theta_snap_on_data, Ts: float) -> np.ndarray:
 
 def identify_iv(t, u, y, rho, r, *, n_filters: int = 3, filter_hz: float = 3.0, weighting: str = "gls",
                 kernels: dict | None = None, integrate: bool = True, n_restarts: int = 0,
-                random_state: int = 0, rcond: float = 1e-10) -> IdentifiedFeedforward:
+                random_state: int = 0, rcond: float = 1e-10) -> Identification:
     """Identify ``theta_v``, ``theta_a`` and ``theta_snap(rho)`` by instrumental variables from ``r``.
 
     The measured ``y`` is used raw (no filter): the instruments remove the noise's
     correlation with the regressors.  ``weighting="gls"`` whitens the instrument equations
     with the equation-error model (default; the band is then honest), ``"none"`` is the plain
     projection (two-stage least squares with an i.i.d. noise model, whose band is not).
-    Kernels default to :func:`lpvff.noise.noisy_kernels`; with ``integrate`` the snap length
-    scale is integrated out as in :func:`lpvff.noise.identify_lowpass`.  The result's
-    ``.n_instruments`` is the number of equations fitted.
+    Kernels default to the paper's (:func:`lpvff.identification.default_kernels`) plus a constant
+    nuisance offset; with ``integrate`` the snap length scale is integrated out as in
+    :func:`lpvff.identification.identify`.  The result's processing is ``"iv"``; its
+    ``decimation`` is 1 and every sample is fitted.
     """
-    from .noise import LENGTH_SCALE_GRID, noise_std, noisy_kernels
-
     t, u, y, rho, r = (np.asarray(a, dtype=float) for a in (t, u, y, rho, r))
     if not (t.ndim == u.ndim == y.ndim == rho.ndim == r.ndim == 1) or len({a.size for a in (t, u, y, rho, r)}) != 1:
         raise DataError("t, u, y, rho and r must be 1-D arrays of equal length (one realisation)")
@@ -108,8 +110,9 @@ def identify_iv(t, u, y, rho, r, *, n_filters: int = 3, filter_hz: float = 3.0, 
     Ts = signals.sample_time(t)
     w = signals.double_integral(t, u)
     reg = paper_regressors(t, y)
-    reg["offset"] = np.ones(t.size)
-    kernels = dict(kernels or noisy_kernels(rho))
+    reg[NUISANCE] = np.ones(t.size)
+    spec = ModelSpec.paper()
+    kernels = dict(kernels or {**default_kernels(spec, rho), NUISANCE: ConstantKernel(1e-6, (1e-16, 1e6))})
     basis = HilbertBasis.for_data(rho, float(np.ptp(rho)) / 2, accuracy=2.0)
     Z = instrument_matrix(t, rho, reference_instruments(t, r, n_filters, filter_hz), basis)
     U, s, _ = linalg.svd(Z, full_matrices=False, check_finite=False)
@@ -124,10 +127,8 @@ def identify_iv(t, u, y, rho, r, *, n_filters: int = 3, filter_hz: float = 3.0, 
     if weighting == "gls":
         T = _whitening(U, float(est.predict("acceleration", rho[:1])[0]), est.predict("snap", rho), Ts)
         # whitened equations have error variance sigma^2: start the noise variance there
-        sn2 = max(noise_std(y) ** 2 / np.mean((T @ w) ** 2), 1e-30)
+        sn2 = max(signals.noise_std(y) ** 2 / np.mean((T @ w) ** 2), 1e-30)
         est = fit(T, {b.name: b.kernel for b in est.blocks}, sn2)
     mixture = integrate_length_scale(est, rho, reg, w, "snap", n_grid=LENGTH_SCALE_GRID) if integrate else None
-    model = IdentifiedFeedforward(est, (float(rho.min()), float(rho.max())), w, reg, mixture)
-    model.cutoff, model.decimation, model.sample_index = None, 1, np.arange(t.size)
-    model.n_instruments = int(U.shape[1])
-    return model
+    proc = Processing("iv", None, 1, signals.noise_std(y), np.arange(t.size), equations=int(U.shape[1]))
+    return Identification(spec, est, mixture, proc, (float(rho.min()), float(rho.max())), rho, w, reg)

@@ -17,17 +17,15 @@ what the figures show:
 """
 from __future__ import annotations
 
-from pathlib import Path
-
 import numpy as np
 from scipy import linalg, optimize
 
 from .errors import LpvffError
 from .estimator import KernelEstimator
-from .feedforward import PolynomialFeedforward, Term
+from .functions import ParameterFunction
+from .identification import Identification, excitation
 from .kernels import SquaredExponential
-
-FIGURE_DIR = Path(__file__).resolve().parents[1] / "book" / "figures"
+from .model import FeedforwardModel, ModelSpec, SampledFeedforward, Term
 
 LABELS = {"lti": "LTI", "static_lpv": "static LPV", "dynamic_lpv": "dynamic LPV (developed)"}
 STYLES = {"lti": dict(ls="--", color="C0"), "static_lpv": dict(ls=":", color="C1"),
@@ -37,15 +35,6 @@ STYLES = {"lti": dict(ls="--", color="C0"), "static_lpv": dict(ls=":", color="C1
 def _plt():
     import matplotlib.pyplot as plt
     return plt
-
-
-def save(fig, name: str, dpi: int = 110) -> Path:
-    """Save ``fig`` as ``book/figures/<name>.png`` and close it; returns the path."""
-    FIGURE_DIR.mkdir(parents=True, exist_ok=True)
-    path = FIGURE_DIR / f"{name}.png"
-    fig.savefig(path, dpi=dpi, bbox_inches="tight")
-    _plt().close(fig)
-    return path
 
 
 # ----------------------------------------------------------------- chapter 3: eq. (16)
@@ -254,10 +243,14 @@ def plot_errors(res):
     return fig
 
 
-def udyn(ff: PolynomialFeedforward, run) -> np.ndarray:
-    """u_dyn (eq. 24) of a feedforward along the reference of ``run``."""
+def _snap_only(theta_snap: ParameterFunction) -> FeedforwardModel:
+    return FeedforwardModel(ModelSpec((Term("snap", "acceleration", "se"),)), {"snap": theta_snap}, (0.0, 1.0))
+
+
+def udyn(ff: SampledFeedforward, run) -> np.ndarray:
+    """u_dyn (eq. 24) of a feedforward along the reference of ``run``: dynamic minus static force."""
     R, P = _rp(run)
-    return ff.dynamic_part(R, P)
+    return ff.model.for_simulation("dynamic").force(R, P) - ff.model.for_simulation("static").force(R, P)
 
 
 def plot_udyn(res):
@@ -283,10 +276,8 @@ def snap_contributions(res):
     """``theta3(rho) r''''`` (static LPV) and ``d2/dt2 (theta3(rho) r'')`` (developed), identified theta3."""
     run = res.runs["dynamic_lpv"]
     R, P = _rp(run)
-    snap = res.model.snap_function()
-    static = PolynomialFeedforward([Term(snap, 2)], dynamic=False).force(R, P)
-    dynamic = PolynomialFeedforward([Term(snap, 2)], dynamic=True).force(R, P)
-    return run.t, static, dynamic
+    snap = _snap_only(res.model.snap_function())
+    return run.t, snap.for_simulation("static").force(R, P), snap.for_simulation("dynamic").force(R, P)
 
 
 def plot_snap_contributions(res):
@@ -315,8 +306,9 @@ def udyn_surface(theta_snap, rho, drho, r2: float = 1.0, r3: float = 20.0, ddrho
     R = np.zeros((5, n))
     R[0], R[1], R[2], R[3] = RHO.ravel(), DRHO.ravel(), r2, r3
     P = np.vstack([RHO.ravel(), DRHO.ravel(), np.full(n, ddrho)])
-    ff = PolynomialFeedforward([Term(theta_snap, 2)], dynamic=True)
-    return ff.dynamic_part(R, P).reshape(RHO.shape)
+    snap = _snap_only(theta_snap)
+    u = snap.for_simulation("dynamic").force(R, P) - snap.for_simulation("static").force(R, P)
+    return u.reshape(RHO.shape)
 
 
 def plot_udyn_surface(rho, drho, Z_true, Z_est):
@@ -348,3 +340,53 @@ def rms_table_markdown(rms: dict, paper: dict, floor: dict) -> str:
         lines.append(f"| {LABELS[name]} | {rms[name]:.2g} | {paper[name]:.2g} | {rms[name] / paper[name]:.2g} "
                      f"| {floor[name]:.2g} |")
     return "\n".join(lines)
+
+
+# ---------------------------------------------------------------- identify --plot
+def identification_figure(ident: Identification):
+    """theta(rho) of every rho-dependent term with its 95 % band, and where the record excites it.
+
+    One scheduling variable: one panel per SE term (mean, band, the excitation density on a
+    second axis, the weakly excited range shaded).  Several: the posterior mean as a map with the
+    fitted samples drawn on it, and the band's half width as a second map.
+    """
+    from matplotlib.figure import Figure
+
+    cols = [c for c in ident.spec.columns if isinstance(ident.estimator.kernels.get(c), SquaredExponential)]
+    cols = cols or list(ident.spec.columns)
+    if np.ndim(ident.rho) == 1:
+        fig = Figure(figsize=(7, 2.8 * len(cols)))
+        axes = np.atleast_1d(fig.subplots(len(cols), 1, squeeze=False)[:, 0])
+        grid = ident.grid(201)
+        for ax, c in zip(axes, cols):
+            m, sd = ident.theta(c, grid, return_std=True)
+            ax.plot(grid, m, color="C0", label=rf"$\theta_{{{c}}}(\rho)$")
+            ax.fill_between(grid, m - 1.96 * sd, m + 1.96 * sd, color="C0", alpha=0.25, label="95 % band")
+            ax.set_ylabel(rf"$\theta_{{{c}}}$")
+            ax2 = ax.twinx()
+            ax2.plot(grid, excitation(ident, c, grid), color="C1", lw=0.8, label="excitation (right)")
+            ax2.set_ylim(0, 1.05)
+            ax2.set_ylabel("excitation", color="C1")
+            ax.legend(fontsize=8, loc="best")
+        axes[-1].set_xlabel(r"$\rho$")
+        fig.tight_layout()
+        return fig
+    d = ident.rho.shape[1]
+    if d != 2:
+        raise LpvffError(f"--plot draws maps for two scheduling variables, this model has {d}")
+    fig = Figure(figsize=(10, 3.8 * len(cols)))
+    axes = fig.subplots(len(cols), 2, squeeze=False)
+    (lo1, hi1), (lo2, hi2) = ident.rho_range
+    g1, g2 = np.linspace(lo1, hi1, 61), np.linspace(lo2, hi2, 61)
+    G = np.stack(np.meshgrid(g1, g2, indexing="xy"), axis=-1).reshape(-1, 2)
+    for row, c in zip(axes, cols):
+        m, sd = ident.theta(c, G, return_std=True)
+        for ax, Z, title in ((row[0], m, f"theta_{c}"), (row[1], 1.96 * sd, f"95 % half width of theta_{c}")):
+            cs = ax.contourf(g1, g2, Z.reshape(61, 61), levels=20)
+            fig.colorbar(cs, ax=ax)
+            ax.plot(ident.rho[:, 0], ident.rho[:, 1], ",", color="k", alpha=0.4)
+            ax.set_title(title, fontsize=9)
+            ax.set_xlabel(r"$\rho_1$")
+            ax.set_ylabel(r"$\rho_2$")
+    fig.tight_layout()
+    return fig

@@ -14,8 +14,12 @@ before it is differentiated).
 """
 from __future__ import annotations
 
+from math import comb
+
 import numpy as np
 from scipy import signal
+
+from .errors import DataError
 
 
 def sample_time(t) -> float:
@@ -30,6 +34,14 @@ def double_integral(t, u) -> np.ndarray:
     du = np.gradient(u, Ts, edge_order=2)
     wd = integral(t, u) - Ts**2 / 12 * (du - du[0])
     return integral(t, wd) - Ts**2 / 12 * (u - u[0])
+
+
+def single_integral(t, u) -> np.ndarray:
+    """``int_0^t_k u`` with the Euler-Maclaurin end correction (fourth order for smooth u): ``w`` for n = 1."""
+    u = np.asarray(u, dtype=float)
+    Ts = sample_time(t)
+    du = np.gradient(u, Ts, edge_order=2)
+    return integral(t, u) - Ts**2 / 12 * (du - du[0])
 
 
 def integral(t, y) -> np.ndarray:
@@ -69,3 +81,55 @@ def second_derivative(t, x) -> np.ndarray:
     d2[0] = (2 * x[0] - 5 * x[1] + 4 * x[2] - x[3]) / Ts**2
     d2[-1] = (2 * x[-1] - 5 * x[-2] + 4 * x[-3] - x[-4]) / Ts**2
     return d2
+
+
+# ------------------------------------------------------------ noise level
+def noise_std(y, order: int = 4) -> float:
+    """Standard deviation of white measurement noise in ``y`` from its ``order``-th differences.
+
+    For white noise the ``k``-th difference has variance ``C(2k, k) sigma^2``; a
+    smooth signal contributes ``Ts^k y^(k)``, negligible for a sampled motion
+    record at ``k = 4``.  The median absolute deviation makes the estimate
+    insensitive to the few samples where the trajectory's snap jumps.
+    """
+    y = np.asarray(y, dtype=float)
+    if y.ndim != 1 or y.size < order + 10:
+        raise DataError(f"noise_std needs a 1-D record of at least {order + 10} samples")
+    d = np.diff(y, order)
+    mad = np.median(np.abs(d - np.median(d)))
+    return float(1.482602218505602 * mad / np.sqrt(comb(2 * order, order)))
+
+
+def choose_cutoff(t, y, sigma: float | None = None, *, snr: float = 100.0, fmin: float = 2.0,
+                  fmax_fraction: float = 0.4, bands_per_octave: int = 3) -> float:
+    """Cutoff [Hz] where the measured acceleration spectrum falls to ``snr`` times the noise floor.
+
+    The noise floor of the second difference of white noise is
+    ``S_n(f) = 2 sigma^2 Ts (4 sin^2(pi f Ts) / Ts^2)^2`` (one-sided); the signal
+    spectrum is the periodogram of the measured ``y''``.  Both are summed over
+    fractional-octave bands (``bands_per_octave``), so the gaps between the
+    harmonics of a periodic or long record do not matter.  The cutoff is the
+    lower edge of the first band (from ``fmin`` up) whose measured power is below
+    ``snr`` times the noise power in that band, clipped to
+    ``[fmin, fmax_fraction * fs]``: above it the regressor is mostly noise.
+    """
+    t = np.asarray(t, dtype=float)
+    y = np.asarray(y, dtype=float)
+    Ts = sample_time(t)
+    fs = 1 / Ts
+    sigma = noise_std(y) if sigma is None else float(sigma)
+    fmax = fmax_fraction * fs
+    if not 0 < fmin < fmax:
+        raise DataError(f"fmin {fmin:g} Hz must lie between 0 and {fmax:g} Hz")
+    a = second_derivative(t, y - y[0])[1:-1]
+    win = np.hanning(a.size)
+    spec = np.abs(np.fft.rfft(a * win)) ** 2 * 2 * Ts / np.sum(win**2)
+    f = np.fft.rfftfreq(a.size, Ts)
+    floor = 2 * sigma**2 * Ts * (4 * np.sin(np.pi * f * Ts) ** 2 / Ts**2) ** 2
+    edges = fmin * 2.0 ** (np.arange(0, 64) / bands_per_octave)
+    edges = edges[edges <= fmax]
+    for lo, hi in zip(edges[:-1], edges[1:]):
+        sel = (f >= lo) & (f < hi)
+        if sel.any() and spec[sel].sum() < snr * floor[sel].sum():
+            return float(lo)
+    return float(fmax)

@@ -1,0 +1,335 @@
+"""Parameter functions theta(rho): what an identified feedforward term multiplies its regressor by.
+
+The kernel estimator's posterior mean of a parameter is one of four shapes, each a
+:class:`ParameterFunction` that evaluates ``theta``, its gradient and Hessian in rho exactly
+(the chain rule of ``u_ff = d^n/dt^n w_ff`` needs them) and writes itself to plain JSON:
+
+``Constant``      ``theta(rho) = c``  (the all-ones kernel).
+``BasisExpansion`` ``theta(rho) = sum_j a_j b_j(rho)``  (reduced-rank solver: Hilbert basis weights).
+``Representer``   ``theta(rho) = sum_n c_n k(rho, rho_n)``  (exact solver, representer theorem, eq. 16).
+``Mixture``       ``theta(rho) = sum_k p_k theta_k(rho)``  (a length scale integrated out).
+
+Model files carry these dictionaries; :func:`from_dict` rebuilds them and refuses anything
+malformed with one line (a model file is data from somebody else: nothing in it is executed).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Sequence
+
+import numpy as np
+
+from .basis import HilbertBasis
+from .errors import LpvffError
+from .kernels import SquaredExponential
+
+MAX_ARRAY = 2_000_000
+"""Largest array a model file may hold (numbers); a larger one is refused, not allocated."""
+
+
+def _as_rho(rho, dim: int) -> np.ndarray:
+    """rho as an (N, dim) array (a 1-D array is one dimension)."""
+    rho = np.asarray(rho, dtype=float)
+    if rho.ndim == 0:
+        rho = rho[None]
+    if rho.ndim == 1:
+        rho = rho[:, None] if dim == 1 else rho[None, :]
+    if rho.ndim != 2 or rho.shape[1] != dim:
+        raise LpvffError(f"rho has shape {rho.shape}; this parameter is a function of {dim} scheduling variable(s)")
+    return rho
+
+
+def _unit(dim: int, *axes: int) -> tuple:
+    idx = [0] * dim
+    for a in axes:
+        idx[a] += 1
+    return tuple(idx)
+
+
+class ParameterFunction:
+    """``theta(rho)`` with exact derivatives; ``dim`` scheduling variables."""
+
+    dim: int = 1
+    is_constant: bool = False
+
+    def derivative(self, rho, index) -> np.ndarray:
+        """``d^|index| theta / d rho^index`` at ``rho`` (N,) or (N, dim); ``index`` an int (dim 1) or a tuple."""
+        raise NotImplementedError
+
+    def __call__(self, rho, derivative=0) -> np.ndarray:
+        if isinstance(derivative, (int, np.integer)):
+            if self.dim != 1 and derivative != 0:
+                raise LpvffError("for several scheduling variables give the derivative as a tuple of orders")
+            derivative = (int(derivative),) if self.dim == 1 else (0,) * self.dim
+        return self.derivative(rho, tuple(derivative))
+
+    def jet(self, rho):
+        """``(theta, gradient (N, dim), Hessian (N, dim, dim))`` at rho."""
+        R = _as_rho(rho, self.dim)
+        d = self.dim
+        value = self.derivative(R, (0,) * d)
+        grad = np.stack([self.derivative(R, _unit(d, i)) for i in range(d)], axis=1)
+        hess = np.empty((R.shape[0], d, d))
+        for i in range(d):
+            for j in range(i, d):
+                hess[:, i, j] = hess[:, j, i] = self.derivative(R, _unit(d, i, j))
+        return value, grad, hess
+
+    def time_derivatives(self, rho, drho, ddrho):
+        """``theta(rho(t))`` and its first two time derivatives (chain rule).
+
+        ``d/dt theta = grad . rho'``; ``d2/dt2 theta = rho'^T H rho' + grad . rho''``.
+        """
+        value, grad, hess = self.jet(rho)
+        v1 = _as_rho(drho, self.dim)
+        v2 = _as_rho(ddrho, self.dim)
+        first = np.einsum("ni,ni->n", grad, v1)
+        second = np.einsum("ni,nij,nj->n", v1, hess, v1) + np.einsum("ni,ni->n", grad, v2)
+        return value, first, second
+
+    def frozen(self, rho_bar) -> "Constant":
+        """The constant ``theta(rho_bar)`` (LTI approximation)."""
+        r = np.atleast_1d(np.asarray(rho_bar, dtype=float)).reshape(1, -1)
+        return Constant(float(self(r if self.dim > 1 else r[:, 0])[0]), self.dim)
+
+    def to_dict(self) -> dict:
+        raise NotImplementedError
+
+
+@dataclass(frozen=True)
+class Constant(ParameterFunction):
+    value: float
+    dim: int = 1
+    is_constant = True
+
+    def derivative(self, rho, index):
+        R = _as_rho(rho, self.dim)
+        return np.full(R.shape[0], self.value if sum(index) == 0 else 0.0)
+
+    def to_dict(self):
+        return {"kind": "constant", "value": float(self.value), "dim": int(self.dim)}
+
+
+@dataclass(frozen=True)
+class BasisExpansion(ParameterFunction):
+    """``theta(rho) = B(rho) a`` for a reduced-rank basis (``basis(x, derivative)`` -> (N, M))."""
+
+    basis: object
+    weights: np.ndarray
+
+    @property
+    def dim(self) -> int:
+        return int(getattr(self.basis, "dim", 1))
+
+    def derivative(self, rho, index):
+        R = _as_rho(rho, self.dim)
+        if self.dim == 1:
+            B = self.basis(R[:, 0], int(index[0]))
+        else:
+            B = self.basis(R, tuple(index))
+        return B @ self.weights
+
+    def to_dict(self):
+        return {"kind": "basis", "basis": basis_to_dict(self.basis), "weights": np.asarray(self.weights).tolist()}
+
+
+@dataclass(frozen=True)
+class Representer(ParameterFunction):
+    """``theta(rho) = sum_n c_n k(rho, rho_n)`` (the representer theorem, paper eq. 16)."""
+
+    kernel: object
+    points: np.ndarray
+    coefficients: np.ndarray
+
+    @property
+    def dim(self) -> int:
+        p = np.asarray(self.points)
+        return 1 if p.ndim == 1 else int(p.shape[1])
+
+    def derivative(self, rho, index):
+        R = _as_rho(rho, self.dim)
+        X = R[:, 0] if self.dim == 1 else R
+        dx = int(index[0]) if self.dim == 1 else tuple(index)
+        return self.kernel(X, self.points, dx=dx) @ self.coefficients
+
+    def to_dict(self):
+        return {"kind": "representer", "kernel": kernel_to_dict(self.kernel),
+                "points": np.asarray(self.points).tolist(), "coefficients": np.asarray(self.coefficients).tolist()}
+
+
+@dataclass(frozen=True)
+class Mixture(ParameterFunction):
+    """``sum_k p_k theta_k(rho)``: the posterior mean with a hyperparameter integrated out."""
+
+    probabilities: np.ndarray
+    components: tuple
+
+    @property
+    def dim(self) -> int:
+        return self.components[0].dim
+
+    @property
+    def is_constant(self) -> bool:
+        return all(c.is_constant for c in self.components)
+
+    def derivative(self, rho, index):
+        return sum(p * c.derivative(rho, index) for p, c in zip(self.probabilities, self.components))
+
+    def to_dict(self):
+        return {"kind": "mixture", "probabilities": np.asarray(self.probabilities).tolist(),
+                "components": [c.to_dict() for c in self.components]}
+
+
+@dataclass(frozen=True)
+class Analytic(ParameterFunction):
+    """A known function of one scheduling variable, ``fn(rho, k)`` = k-th derivative (e.g. a plant's true
+    parameter).  Not written to model files."""
+
+    fn: object
+    label: str = ""
+
+    def derivative(self, rho, index):
+        R = _as_rho(rho, 1)
+        return np.asarray(self.fn(R[:, 0], int(index[0])), dtype=float)
+
+    def to_dict(self):
+        raise LpvffError(f"the analytic parameter {self.label or self.fn!r} cannot be written to a model file")
+
+
+# ------------------------------------------------------------------ JSON round trip
+def basis_to_dict(basis) -> dict:
+    if isinstance(basis, HilbertBasis):
+        return {"type": "hilbert", "center": float(basis.center), "half_width": float(basis.half_width),
+                "M": int(basis.M)}
+    if hasattr(basis, "to_dict"):
+        return basis.to_dict()
+    raise LpvffError(f"cannot write a basis of type {type(basis).__name__}")
+
+
+def kernel_to_dict(kernel) -> dict:
+    if isinstance(kernel, SquaredExponential):
+        ell = np.atleast_1d(np.asarray(kernel.length_scale, dtype=float))
+        return {"type": "se", "variance": float(kernel.variance),
+                "length_scale": ell.tolist() if ell.size > 1 else float(ell[0])}
+    raise LpvffError(f"cannot write a kernel of type {type(kernel).__name__}")
+
+
+def _number(d, key, where, positive=False, integer=False):
+    if key not in d:
+        raise LpvffError(f"{where}: missing key '{key}'")
+    v = d[key]
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        raise LpvffError(f"{where}.{key}: expected a number, got {type(v).__name__}")
+    if not np.isfinite(v):
+        raise LpvffError(f"{where}.{key}: {v} is not a finite number")
+    if positive and not v > 0:
+        raise LpvffError(f"{where}.{key}: must be positive, got {v}")
+    if integer and (float(v) != int(v) or v < 1):
+        raise LpvffError(f"{where}.{key}: must be a positive integer, got {v}")
+    return int(v) if integer else float(v)
+
+
+def _array(d, key, where, shape_tail=None):
+    if key not in d:
+        raise LpvffError(f"{where}: missing key '{key}'")
+    v = d[key]
+    if not isinstance(v, list):
+        raise LpvffError(f"{where}.{key}: expected a list of numbers, got {type(v).__name__}")
+    if len(v) > MAX_ARRAY:
+        raise LpvffError(f"{where}.{key}: {len(v)} entries is more than a model file may hold ({MAX_ARRAY})")
+    try:
+        a = np.asarray(v, dtype=float)
+    except (TypeError, ValueError):
+        raise LpvffError(f"{where}.{key}: not a rectangular list of numbers") from None
+    if a.size > MAX_ARRAY:
+        raise LpvffError(f"{where}.{key}: {a.size} numbers is more than a model file may hold ({MAX_ARRAY})")
+    if not np.all(np.isfinite(a)):
+        raise LpvffError(f"{where}.{key}: holds NaN or infinite values")
+    return a
+
+
+def _kind(d, where):
+    if not isinstance(d, dict):
+        raise LpvffError(f"{where}: expected an object, got {type(d).__name__}")
+    return d.get("kind", d.get("type"))
+
+
+def basis_from_dict(d, where="basis"):
+    kind = _kind(d, where)
+    if kind == "hilbert":
+        M = _number(d, "M", where, integer=True)
+        if M > 100_000:
+            raise LpvffError(f"{where}.M: {M} basis functions is more than a model file may hold")
+        return HilbertBasis(_number(d, "center", where), _number(d, "half_width", where, positive=True), M)
+    from_dict = _BASIS_READERS.get(kind)
+    if from_dict is None:
+        raise LpvffError(f"{where}: unknown basis type {kind!r}")
+    return from_dict(d, where)
+
+
+def kernel_from_dict(d, where="kernel"):
+    kind = _kind(d, where)
+    if kind != "se":
+        raise LpvffError(f"{where}: unknown kernel type {kind!r}")
+    var = _number(d, "variance", where, positive=True)
+    ell = d.get("length_scale")
+    if isinstance(ell, list):
+        ells = _array(d, "length_scale", where)
+        if ells.ndim != 1 or not np.all(ells > 0):
+            raise LpvffError(f"{where}.length_scale: expected positive numbers")
+        return SquaredExponential(var, ells, (var, var), (float(ells.min()), float(ells.max())))
+    ell = _number(d, "length_scale", where, positive=True)
+    return SquaredExponential(var, ell, (var, var), (ell, ell))
+
+
+_BASIS_READERS: dict = {}
+"""Readers of further basis types (``type`` -> ``reader(dict, where)``), e.g. tensor bases."""
+
+
+def from_dict(d, where="parameter", dim: int | None = None) -> ParameterFunction:
+    """Rebuild a :class:`ParameterFunction` from its JSON dictionary (validated; one-line errors)."""
+    kind = _kind(d, where)
+    if kind == "constant":
+        pdim = int(_number(d, "dim", where, integer=True)) if "dim" in d else (dim or 1)
+        out = Constant(_number(d, "value", where), pdim)
+    elif kind == "basis":
+        basis = basis_from_dict(d.get("basis"), f"{where}.basis")
+        w = _array(d, "weights", where)
+        if w.shape != (basis.M,):
+            raise LpvffError(f"{where}.weights: {w.size} weights for a basis of {basis.M} functions")
+        out = BasisExpansion(basis, w)
+    elif kind == "representer":
+        kernel = kernel_from_dict(d.get("kernel"), f"{where}.kernel")
+        pts = _array(d, "points", where)
+        c = _array(d, "coefficients", where)
+        if pts.ndim not in (1, 2) or c.ndim != 1 or pts.shape[0] != c.size:
+            raise LpvffError(f"{where}: {pts.shape[0] if pts.ndim else 0} points but {c.size} coefficients")
+        out = Representer(kernel, pts, c)
+    elif kind == "mixture":
+        p = _array(d, "probabilities", where)
+        comps = d.get("components")
+        if not isinstance(comps, list) or len(comps) != p.size or p.size == 0:
+            raise LpvffError(f"{where}: a mixture needs as many components as probabilities")
+        if np.any(p < 0) or abs(p.sum() - 1) > 1e-6:
+            raise LpvffError(f"{where}.probabilities: must be non-negative and sum to 1")
+        parts = tuple(from_dict(c, f"{where}.components[{i}]", dim) for i, c in enumerate(comps))
+        if len({c.dim for c in parts}) != 1:
+            raise LpvffError(f"{where}: components depend on different numbers of scheduling variables")
+        out = Mixture(p, parts)
+    else:
+        raise LpvffError(f"{where}: unknown parameter kind {kind!r}")
+    if dim is not None and out.dim != dim:
+        raise LpvffError(f"{where}: a function of {out.dim} scheduling variable(s), the model has {dim}")
+    return out
+
+
+def constant(value: float, dim: int = 1) -> Constant:
+    return Constant(float(value), int(dim))
+
+
+def mixture(probabilities: Sequence[float], components: Sequence[ParameterFunction]) -> ParameterFunction:
+    p = np.asarray(probabilities, dtype=float)
+    keep = p > 1e-12
+    comps = tuple(c for c, k in zip(components, keep) if k)
+    p = p[keep] / p[keep].sum()
+    return comps[0] if len(comps) == 1 else Mixture(p, comps)

@@ -1,0 +1,638 @@
+"""The feedforward model as data: terms in ``w`` (the n-fold integral of u), their regressors and parameters.
+
+A model spec declares ``w = sum_i theta_i(rho) (psi_i x)`` (paper eq. 8a, 23a): every term is a
+parameter, constant or a function of the scheduling variable rho through a kernel, times a
+regressor ``psi_i x`` of a position signal ``x`` -- the measured output ``y`` when the model is
+identified, the reference ``r`` when it is applied.  The applied force is the exact n-th time
+derivative of ``w_ff`` (eq. 8b, n = ``integrations``, 2 for the paper's plant):
+
+    d^n/dt^n [theta(rho) s] = sum_j C(n, j) (d^j/dt^j theta(rho(t))) s^(n-j),
+    d/dt theta = grad theta . rho',   d2/dt2 theta = rho'^T (Hess theta) rho' + grad theta . rho''.
+
+so the force needs theta, its gradient and Hessian in rho (exact, from
+:class:`lpvff.functions.ParameterFunction`) and the derivatives of the regressor ``s``; nothing
+of theta is differentiated numerically.  The *static* LPV feedforward keeps only the ``j = 0``
+term, the LTI one also freezes rho.
+
+Regressors (the command-line contract's names; ``x0`` the experiment's first sample):
+
+``integral`` ``int(x - x0)``, ``position`` ``x - x0``, ``velocity`` ``dx/dt``, ``acceleration``
+``d2x/dt2``: derivatives of order -1, 0, 1, 2 (the force-domain term is the derivative of order
+``order + n``).  Forces the paper's model may lack enter ``w`` as their n-fold integrals:
+``coulomb`` sign(dx/dt) (``smoothing`` > 0: tanh(v / smoothing)), ``offset`` 1, ``cogging`` sin and
+cos of 2 pi x / ``period`` (two parameters), ``viscous_positive`` dx/dt where it is positive,
+``coulomb_positive`` 1 where dx/dt > 0 (with ``velocity`` and ``coulomb`` these make friction
+direction-dependent), ``legendre`` P_k((x - center)/scale), k = 1..degree (a smooth
+position-dependent force).  A top-level ``delay`` [s] evaluates every regressor at ``t + delay``.
+"""
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import dataclass, field
+from math import comb
+from typing import Mapping
+
+import numpy as np
+from scipy.interpolate import CubicSpline
+
+from . import functions, signals
+from .errors import LpvffError
+from .functions import ParameterFunction
+
+DERIVATIVES = {"integral": -1, "position": 0, "velocity": 1, "acceleration": 2}
+"""Regressors that are derivatives of x (order -1 is the integral)."""
+FORCES = ("coulomb", "offset", "cogging", "viscous_positive", "coulomb_positive", "legendre")
+"""Regressors that are forces entered in w as their n-fold integral."""
+KERNELS = ("constant", "se")
+TERM_KEYS = {"name", "regressor", "kernel", "period", "smoothing", "degree", "center", "scale"}
+MODEL_FORMAT = "lpvff-model"
+MODEL_VERSION = 1
+MAX_MODEL_BYTES = 200_000_000
+
+
+# ----------------------------------------------------------------------------- spec
+@dataclass(frozen=True)
+class Term:
+    """One term ``theta(rho) * psi x`` of the model in w."""
+
+    name: str
+    regressor: str
+    kernel: str = "constant"
+    period: float | None = None          # cogging
+    smoothing: float = 0.0               # coulomb: tanh(v / smoothing) when > 0
+    degree: int = 0                      # legendre
+    center: float = 0.0                  # legendre
+    scale: float = 1.0                   # legendre
+
+    def __post_init__(self):
+        where = f"term '{self.name}'"
+        if not isinstance(self.name, str) or not self.name.isidentifier():
+            raise LpvffError(f"term name {self.name!r} must be a plain identifier (letters, digits, _)")
+        if self.regressor not in DERIVATIVES and self.regressor not in FORCES:
+            raise LpvffError(f"{where}: unknown regressor {self.regressor!r} "
+                             f"(known: {', '.join([*DERIVATIVES, *FORCES])})")
+        if self.kernel not in KERNELS:
+            raise LpvffError(f"{where}: unknown kernel {self.kernel!r} (known: {', '.join(KERNELS)})")
+        if self.regressor == "cogging":
+            if self.period is None:
+                raise LpvffError(f"{where}: the cogging regressor needs a 'period' [m]")
+            if not (np.isfinite(self.period) and self.period > 0):
+                raise LpvffError(f"{where}: period must be a positive number, got {self.period}")
+        if self.regressor == "legendre" and not (1 <= int(self.degree) <= 12):
+            raise LpvffError(f"{where}: the legendre regressor needs a 'degree' from 1 to 12")
+        if not (np.isfinite(self.smoothing) and self.smoothing >= 0):
+            raise LpvffError(f"{where}: smoothing must be a non-negative number")
+        if self.regressor == "legendre" and not (np.isfinite(self.scale) and self.scale > 0):
+            raise LpvffError(f"{where}: scale must be positive")
+
+    @property
+    def columns(self) -> tuple[str, ...]:
+        """The parameters this term carries (estimator blocks): one, or sin/cos, or one per degree."""
+        if self.regressor == "cogging":
+            return (f"{self.name}_sin", f"{self.name}_cos")
+        if self.regressor == "legendre":
+            return tuple(f"{self.name}_p{k}" for k in range(1, int(self.degree) + 1))
+        return (self.name,)
+
+    @property
+    def order(self) -> int | None:
+        """Derivative order of a derivative regressor, None for a force."""
+        return DERIVATIVES.get(self.regressor)
+
+    def to_dict(self) -> dict:
+        d = {"name": self.name, "regressor": self.regressor, "kernel": self.kernel}
+        if self.regressor == "cogging":
+            d["period"] = float(self.period)
+        if self.regressor == "coulomb" and self.smoothing > 0:
+            d["smoothing"] = float(self.smoothing)
+        if self.regressor == "legendre":
+            d.update(degree=int(self.degree), center=float(self.center), scale=float(self.scale))
+        return d
+
+    @classmethod
+    def from_dict(cls, d, where: str = "term") -> "Term":
+        if not isinstance(d, Mapping):
+            raise LpvffError(f"{where}: expected an object with 'name', 'regressor' and 'kernel'")
+        unknown = set(d) - TERM_KEYS
+        if unknown:
+            raise LpvffError(f"{where}: unknown key(s) {', '.join(sorted(map(str, unknown)))}")
+        for key in ("name", "regressor"):
+            if key not in d:
+                raise LpvffError(f"{where}: missing '{key}'")
+            if not isinstance(d[key], str):
+                raise LpvffError(f"{where}.{key}: expected a string")
+        kw = {"name": d["name"], "regressor": d["regressor"], "kernel": d.get("kernel", "constant")}
+        if not isinstance(kw["kernel"], str):
+            raise LpvffError(f"{where}.kernel: expected a string")
+        for key in ("period", "smoothing", "center", "scale", "degree"):
+            if key in d:
+                v = d[key]
+                if isinstance(v, bool) or not isinstance(v, (int, float)) or not np.isfinite(v):
+                    raise LpvffError(f"{where}.{key}: expected a finite number, got {v!r}")
+                kw[key] = int(v) if key == "degree" else float(v)
+        return cls(**kw)
+
+
+@dataclass(frozen=True)
+class ModelSpec:
+    """The declared structure of the feedforward: terms, how often u is integrated, a delay."""
+
+    terms: tuple[Term, ...]
+    integrations: int = 2
+    delay: float = 0.0
+
+    def __post_init__(self):
+        if not self.terms:
+            raise LpvffError("a model needs at least one term")
+        if self.integrations not in (1, 2):
+            raise LpvffError(f"integrations must be 1 or 2, got {self.integrations!r}")
+        names = [c for t in self.terms for c in t.columns]
+        if len(set(names)) != len(names) or len({t.name for t in self.terms}) != len(self.terms):
+            raise LpvffError(f"term names must be unique, got {[t.name for t in self.terms]}")
+        if not np.isfinite(self.delay) or abs(self.delay) > 1.0:
+            raise LpvffError(f"delay must be a number of seconds within +-1 s, got {self.delay}")
+
+    @classmethod
+    def paper(cls) -> "ModelSpec":
+        """Eq. (23a): constant velocity and acceleration parameters, theta_snap(rho) with an SE kernel."""
+        return cls((Term("velocity", "integral"), Term("acceleration", "position"),
+                    Term("snap", "acceleration", "se")))
+
+    @property
+    def columns(self) -> tuple[str, ...]:
+        return tuple(c for t in self.terms for c in t.columns)
+
+    def term(self, name: str) -> Term:
+        for t in self.terms:
+            if t.name == name:
+                return t
+        raise LpvffError(f"the model has no term {name!r} (terms: {', '.join(t.name for t in self.terms)})")
+
+    def with_terms(self, *terms: Term) -> "ModelSpec":
+        return ModelSpec(self.terms + tuple(terms), self.integrations, self.delay)
+
+    def to_dict(self) -> dict:
+        d = {"terms": [t.to_dict() for t in self.terms], "integrations": int(self.integrations)}
+        if self.delay:
+            d["delay"] = float(self.delay)
+        return d
+
+    @classmethod
+    def from_dict(cls, d, where: str = "model spec") -> "ModelSpec":
+        if not isinstance(d, Mapping):
+            raise LpvffError(f"{where}: expected a JSON object with a 'terms' list")
+        unknown = set(d) - {"terms", "integrations", "delay"}
+        if unknown:
+            raise LpvffError(f"{where}: unknown key(s) {', '.join(sorted(map(str, unknown)))}")
+        terms = d.get("terms")
+        if not isinstance(terms, list) or not terms:
+            raise LpvffError(f"{where}: 'terms' must be a non-empty list")
+        if len(terms) > 64:
+            raise LpvffError(f"{where}: {len(terms)} terms is more than a model may have (64)")
+        n = d.get("integrations", 2)
+        if isinstance(n, bool) or n not in (1, 2):
+            raise LpvffError(f"{where}: 'integrations' must be 1 or 2, got {n!r}")
+        delay = d.get("delay", 0.0)
+        if isinstance(delay, bool) or not isinstance(delay, (int, float)):
+            raise LpvffError(f"{where}: 'delay' must be a number of seconds")
+        return cls(tuple(Term.from_dict(t, f"{where}: terms[{i}]") for i, t in enumerate(terms)), int(n),
+                   float(delay))
+
+    @classmethod
+    def load(cls, path) -> "ModelSpec":
+        """A spec file (JSON); a model file is accepted too (its spec is used)."""
+        d = _read_json(path, "model spec")
+        if isinstance(d, Mapping) and "model" in d and "terms" not in d:
+            d = d["model"].get("spec") if isinstance(d["model"], Mapping) else None
+        try:
+            return cls.from_dict(d, str(path))
+        except LpvffError:
+            raise
+        except (TypeError, ValueError) as exc:
+            raise LpvffError(f"{path}: not a valid model spec ({exc})") from None
+
+
+def _read_json(path, what: str):
+    path = os.fspath(path)
+    if not os.path.isfile(path):
+        raise LpvffError(f"{path}: no such {what} file")
+    size = os.path.getsize(path)
+    if size > MAX_MODEL_BYTES:
+        raise LpvffError(f"{path}: {size / 1e6:.0f} MB is larger than a {what} file may be")
+
+    def reject(token):
+        raise LpvffError(f"{path}: the {what} holds {token}, which is not a number")
+
+    try:
+        with open(path, encoding="utf-8-sig") as f:
+            return json.load(f, parse_constant=reject)
+    except UnicodeDecodeError:
+        raise LpvffError(f"{path}: not a text (JSON) file") from None
+    except json.JSONDecodeError as exc:
+        raise LpvffError(f"{path}: not valid JSON ({exc.msg} at line {exc.lineno}, column {exc.colno})") from None
+
+
+# --------------------------------------------------------------- forcing functions
+def force_columns(term: Term, x, v) -> list[np.ndarray]:
+    """The force(s) a forcing term applies, as functions of position ``x`` and velocity ``v``."""
+    x = np.asarray(x, dtype=float)
+    v = np.asarray(v, dtype=float)
+    reg = term.regressor
+    if reg == "coulomb":
+        return [np.tanh(v / term.smoothing) if term.smoothing > 0 else np.sign(v)]
+    if reg == "offset":
+        return [np.ones_like(x)]
+    if reg == "cogging":
+        arg = 2 * np.pi * x / term.period
+        return [np.sin(arg), np.cos(arg)]
+    if reg == "viscous_positive":
+        return [v * (v > 0)]
+    if reg == "coulomb_positive":
+        return [(v > 0).astype(float)]
+    if reg == "legendre":
+        p = (x - term.center) / term.scale
+        eye = np.eye(int(term.degree) + 1)
+        return [np.polynomial.legendre.legval(p, eye[k]) for k in range(1, int(term.degree) + 1)]
+    raise LpvffError(f"{reg!r} is not a forcing regressor")
+
+
+def nfold_integral(t, f, n: int) -> np.ndarray:
+    """``n``-fold integral of ``f`` from zero (n = 1 or 2), the integrator that makes ``w`` from ``u``."""
+    if n == 2:
+        return signals.double_integral(t, f)
+    if n == 1:
+        return signals.single_integral(t, f)
+    raise LpvffError(f"integrations must be 1 or 2, got {n}")
+
+
+def _shift(t, x, delay: float) -> np.ndarray:
+    if not delay:
+        return np.asarray(x, dtype=float)
+    tt = np.clip(np.asarray(t, dtype=float) + delay, t[0], t[-1])
+    return CubicSpline(t, x)(tt)
+
+
+def regressors(spec: ModelSpec, t, x, *, smooth: np.ndarray | None = None, origin: float | None = None) -> dict:
+    """The w-domain regressors ``psi_i x`` of every parameter of ``spec`` on one experiment.
+
+    ``x`` is the position (measured ``y`` for identification); derivative regressors use
+    ``smooth`` (a low-passed ``x``, default ``x``) for the acceleration, as the paper's Remark 7
+    filters before it differentiates; forcing regressors take their position and velocity from
+    ``smooth`` (the sign of a noisy velocity is noise) and are integrated ``n`` times.  Positions
+    are measured from ``origin`` (default: the first sample of ``x``).
+    """
+    t = np.asarray(t, dtype=float)
+    x = _shift(t, x, spec.delay)
+    xs = x if smooth is None else _shift(t, smooth, spec.delay)
+    x0 = float(x[0]) if origin is None else float(origin)
+    dev = x - x0
+    devs = xs - x0
+    out = {}
+    v = None
+    for term in spec.terms:
+        if term.order == -1:
+            out[term.name] = signals.integral(t, dev)
+        elif term.order == 0:
+            out[term.name] = dev
+        elif term.order == 1:
+            out[term.name] = signals.derivative(t, devs, 1)
+        elif term.order == 2:
+            out[term.name] = signals.second_derivative(t, devs)
+        else:
+            if v is None:
+                v = signals.derivative(t, xs, 1)
+            for col, f in zip(term.columns, force_columns(term, xs, v)):
+                out[col] = nfold_integral(t, f, spec.integrations)
+    return out
+
+
+# ------------------------------------------------------------------ references
+@dataclass(frozen=True)
+class Reference:
+    """A reference for the feedforward: ``t``, ``r`` and its derivatives, ``rho`` and its derivatives.
+
+    ``R`` is (5, N): r, r', r'', r''', r''''.  ``P`` is (3, N) or (3, N, d): rho, rho', rho''.
+    :meth:`from_trajectory` takes them exactly from a planned trajectory, :meth:`from_samples`
+    differentiates a sampled reference (central differences).
+    """
+
+    t: np.ndarray
+    R: np.ndarray
+    P: np.ndarray
+
+    @classmethod
+    def from_trajectory(cls, trajectory, t=None, Ts: float | None = None, rho_is_reference: bool = True):
+        if t is None:
+            t = trajectory.sample(Ts)[0]
+        t = np.asarray(t, dtype=float)
+        R = np.asarray(trajectory(t, 4), dtype=float)
+        return cls(t, R, R[:3].copy())
+
+    @classmethod
+    def from_samples(cls, t, r, rho=None) -> "Reference":
+        t = np.asarray(t, dtype=float)
+        r = np.asarray(r, dtype=float)
+        if t.ndim != 1 or r.shape != t.shape or t.size < 5:
+            raise LpvffError("a reference needs t and r of equal length, at least 5 samples")
+        R = [r]
+        for _ in range(4):
+            R.append(signals.derivative(t, R[-1], 1))
+        R = np.array(R)
+        if rho is None:
+            P = R[:3].copy()
+        else:
+            rho = np.asarray(rho, dtype=float)
+            if rho.shape[0] != t.size:
+                raise LpvffError(f"rho has {rho.shape[0]} samples, the reference {t.size}")
+            d1 = np.gradient(rho, signals.sample_time(t), axis=0, edge_order=2)
+            d2 = np.gradient(d1, signals.sample_time(t), axis=0, edge_order=2)
+            P = np.array([rho, d1, d2])
+        return cls(t, R, P)
+
+    @property
+    def rho(self):
+        return self.P[0]
+
+    def shifted(self, delay: float) -> "Reference":
+        """The reference ``delay`` seconds ahead (cubic splines; the edges are held)."""
+        if not delay:
+            return self
+        R = np.array([_shift(self.t, x, delay) for x in self.R])
+        P = np.array([np.apply_along_axis(lambda c: _shift(self.t, c, delay), 0, p) for p in self.P])
+        return Reference(self.t, R, P)
+
+
+VARIANTS = ("dynamic", "static", "lti")
+
+
+def _term_derivatives(term: Term, spec: ModelSpec, ref: Reference, cache: dict) -> list[list[np.ndarray]]:
+    """``[s, s', ..., s^(n)]`` for each column of ``term`` on the reference."""
+    n = spec.integrations
+    R = ref.R
+    m = term.order
+    if m is not None:
+        rows = []
+        for k in range(n + 1):
+            j = m + k
+            if j == -1:
+                rows.append(signals.integral(ref.t, R[0] - R[0][0]))
+            elif j == 0:
+                rows.append(R[0] - R[0][0])
+            else:
+                rows.append(R[j])
+        return [rows]
+    if "v" not in cache:
+        cache["v"] = R[1]
+    out = []
+    for f in force_columns(term, R[0], cache["v"]):
+        seq = [f]
+        for _ in range(n):
+            seq.append(signals.integral(ref.t, seq[-1]) if ref.t.size > 1 else seq[-1] * 0)
+        out.append(seq[::-1])               # s = I^n f, ..., s^(n) = f
+    return out
+
+
+# --------------------------------------------------------------- the model
+@dataclass(frozen=True)
+class FeedforwardModel:
+    """An identified feedforward: a spec, a parameter function per column, the rho range it was fitted on.
+
+    ``u_ff = d^n/dt^n sum_i theta_i(rho) psi_i r`` exactly (module docstring).  ``force`` gives the
+    force of every term on a :class:`Reference`; ``for_simulation`` an object with ``force(R, P)``
+    for :func:`lpvff.simulation.simulate`; ``to_dict``/:func:`load_model` the model file.
+    """
+
+    spec: ModelSpec
+    parameters: Mapping[str, ParameterFunction]
+    rho_range: tuple
+    extra: Mapping = field(default_factory=dict, compare=False)
+
+    def __post_init__(self):
+        missing = [c for c in self.spec.columns if c not in self.parameters]
+        if missing:
+            raise LpvffError(f"the model has no parameters for {', '.join(missing)}")
+        dims = {p.dim for p in self.parameters.values()}
+        if len(dims) != 1:
+            raise LpvffError("the parameters depend on different numbers of scheduling variables")
+        for t in self.spec.terms:
+            if t.kernel == "constant" and not all(self.parameters[c].is_constant for c in t.columns):
+                raise LpvffError(f"term '{t.name}' is declared constant but its parameter varies with rho")
+
+    @property
+    def dim(self) -> int:
+        return next(iter(self.parameters.values())).dim
+
+    def theta(self, name: str, rho, derivative=0) -> np.ndarray:
+        if name not in self.parameters:
+            raise LpvffError(f"the model has no parameter {name!r} (parameters: {', '.join(self.parameters)})")
+        return self.parameters[name](rho, derivative)
+
+    def _check_range(self, rho, tolerance: float = 0.0):
+        lo, hi = (np.asarray(b, dtype=float) for b in zip(*self.rho_range)) if self.dim > 1 else self.rho_range
+        rho = np.asarray(rho, dtype=float)
+        rmin = rho.min(axis=0)
+        rmax = rho.max(axis=0)
+        span = np.asarray(hi) - np.asarray(lo)
+        return bool(np.all(rmin >= np.asarray(lo) - tolerance * span) and np.all(rmax <= np.asarray(hi) + tolerance * span))
+
+    def outside_range(self, rho) -> str | None:
+        """A sentence naming where ``rho`` leaves the fitted range, or None."""
+        if self._check_range(rho, 1e-9):
+            return None
+        rho = np.asarray(rho, dtype=float)
+        if self.dim == 1:
+            return (f"the reference's rho spans {rho.min():.6g} .. {rho.max():.6g}, outside the model's "
+                    f"range {self.rho_range[0]:.6g} .. {self.rho_range[1]:.6g}")
+        parts = [f"rho_{i + 1} {rho[:, i].min():.4g} .. {rho[:, i].max():.4g} (model {lo:.4g} .. {hi:.4g})"
+                 for i, (lo, hi) in enumerate(self.rho_range)]
+        return "the reference leaves the model's rho range: " + "; ".join(parts)
+
+    def force(self, ref: Reference, variant: str = "dynamic", rho_bar=None) -> dict:
+        """Force of every term on ``ref`` (dict term name -> array) and their sum ``"u_ff"``."""
+        if variant not in VARIANTS:
+            raise LpvffError(f"variant must be one of {VARIANTS}, got {variant!r}")
+        ref = ref.shifted(self.spec.delay)
+        n = self.spec.integrations
+        rho, drho, ddrho = ref.P
+        out, cache = {}, {}
+        total = np.zeros(ref.t.size)
+        for term in self.spec.terms:
+            u = np.zeros(ref.t.size)
+            for col, seq in zip(term.columns, _term_derivatives(term, self.spec, ref, cache)):
+                pf = self.parameters[col]
+                if variant == "lti":
+                    bar = rho_bar if rho_bar is not None else np.mean(np.asarray(self.rho_range, float), axis=-1)
+                    pf = pf.frozen(bar)
+                if variant != "dynamic" or pf.is_constant:
+                    u = u + pf(rho) * seq[n]
+                    continue
+                th = pf.time_derivatives(rho, drho, ddrho)
+                for j in range(n + 1):
+                    u = u + comb(n, j) * th[j] * seq[n - j]
+            out[term.name] = u
+            total = total + u
+        out["u_ff"] = total
+        return out
+
+    def for_simulation(self, variant: str = "dynamic", rho_bar=None, name: str = "") -> "SampledFeedforward":
+        return SampledFeedforward(self, variant, rho_bar, name or variant)
+
+    # ---------------------------------------------------------------- files
+    def to_dict(self) -> dict:
+        rr = self.rho_range
+        return {"format": MODEL_FORMAT, "version": MODEL_VERSION, "spec": self.spec.to_dict(),
+                "rho_range": [list(map(float, r)) for r in rr] if self.dim > 1 else [float(rr[0]), float(rr[1])],
+                "parameters": {k: p.to_dict() for k, p in self.parameters.items()}}
+
+    @classmethod
+    def from_dict(cls, d, where: str = "model") -> "FeedforwardModel":
+        if not isinstance(d, Mapping):
+            raise LpvffError(f"{where}: expected an object")
+        if d.get("format") != MODEL_FORMAT:
+            raise LpvffError(f"{where}: not an lpvff model (format {d.get('format')!r})")
+        if d.get("version") != MODEL_VERSION:
+            raise LpvffError(f"{where}: model version {d.get('version')!r} is not supported (this is {MODEL_VERSION})")
+        spec = ModelSpec.from_dict(d.get("spec"), f"{where}.spec")
+        rr = d.get("rho_range")
+        try:
+            arr = np.asarray(rr, dtype=float)
+        except (TypeError, ValueError):
+            raise LpvffError(f"{where}.rho_range: expected [low, high] or one such pair per dimension") from None
+        if arr.shape == (2,):
+            dim, rho_range = 1, (float(arr[0]), float(arr[1]))
+        elif arr.ndim == 2 and arr.shape[1] == 2 and 1 <= arr.shape[0] <= 6:
+            dim, rho_range = arr.shape[0], tuple((float(a), float(b)) for a, b in arr)
+        else:
+            raise LpvffError(f"{where}.rho_range: expected [low, high] or one such pair per dimension")
+        if not np.all(np.isfinite(arr)) or not np.all(arr[..., 1] >= arr[..., 0]):
+            raise LpvffError(f"{where}.rho_range: must be finite with low <= high")
+        params = d.get("parameters")
+        if not isinstance(params, Mapping):
+            raise LpvffError(f"{where}.parameters: expected an object, one entry per parameter")
+        unknown = set(params) - set(spec.columns)
+        if unknown:
+            raise LpvffError(f"{where}.parameters: {', '.join(sorted(unknown))} belong to no term of the spec")
+        pfs = {c: functions.from_dict(params[c], f"{where}.parameters.{c}", dim) if c in params else None
+               for c in spec.columns}
+        missing = [c for c, p in pfs.items() if p is None]
+        if missing:
+            raise LpvffError(f"{where}.parameters: missing {', '.join(missing)}")
+        return cls(spec, pfs, rho_range)
+
+    # ---------------------------------------------------------------- tables
+    def export_table(self, points: int | None = None) -> tuple[list[str], np.ndarray, float]:
+        """Lookup table for a drive: columns, rows, and the largest relative error of linear interpolation.
+
+        One dimension: ``rho`` then ``<name>, <name>_d1, <name>_d2`` per parameter on ``points``
+        (default 201) equally spaced rho.  Several: a tensor grid (default 51 per dimension) with
+        ``rho_1, ...`` and the partial derivatives ``<name>_d1_rho_i``.  The error is measured midway
+        between grid points (cell centres), relative to the parameter's largest magnitude.
+        """
+        d = self.dim
+        points = int(points if points is not None else (201 if d == 1 else 51))
+        if points < 2:
+            raise LpvffError("a table needs at least 2 points")
+        if points ** d > 5_000_000:
+            raise LpvffError(f"{points}^{d} rows is too large a table")
+        if d == 1:
+            lo, hi = self.rho_range
+            grid = np.linspace(lo, hi, points)
+            cols, data = ["rho"], [grid]
+            err = 0.0
+            mid = (grid[1:] + grid[:-1]) / 2
+            for name, pf in self.parameters.items():
+                vals = [pf(grid, k) for k in range(3)]
+                cols += [name, f"{name}_d1", f"{name}_d2"]
+                data += vals
+                exact = pf(mid, 0)
+                interp = (vals[0][1:] + vals[0][:-1]) / 2
+                scale = max(float(np.max(np.abs(vals[0]))), 1e-300)
+                err = max(err, float(np.max(np.abs(interp - exact))) / scale)
+            return cols, np.column_stack(data), err
+        axes = [np.linspace(lo, hi, points) for lo, hi in self.rho_range]
+        mesh = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, d)
+        cols = [f"rho_{i + 1}" for i in range(d)]
+        data = [mesh[:, i] for i in range(d)]
+        mids = [(a[1:] + a[:-1]) / 2 for a in axes]
+        mmesh = np.stack(np.meshgrid(*mids, indexing="ij"), axis=-1).reshape(-1, d)
+        err = 0.0
+        for name, pf in self.parameters.items():
+            value, grad, hess = pf.jet(mesh)
+            cols.append(name)
+            data.append(value)
+            for i in range(d):
+                cols.append(f"{name}_d1_rho_{i + 1}")
+                data.append(grad[:, i])
+            for i in range(d):
+                for j in range(i, d):
+                    cols.append(f"{name}_d2_rho_{i + 1}_rho_{j + 1}")
+                    data.append(hess[:, i, j])
+            # multilinear interpolation at the cell centres = mean of the 2^d corners
+            V = value.reshape([points] * d)
+            corners = V
+            for ax in range(d):
+                corners = (np.take(corners, range(points - 1), axis=ax) + np.take(corners, range(1, points), axis=ax)) / 2
+            exact = pf.derivative(mmesh, (0,) * d)
+            scale = max(float(np.max(np.abs(value))), 1e-300)
+            err = max(err, float(np.max(np.abs(corners.reshape(-1) - exact))) / scale)
+        return cols, np.column_stack(data), err
+
+
+@dataclass(frozen=True)
+class SampledFeedforward:
+    """A model's feedforward as the simulator asks for it: ``force(R, P)`` at any instants.
+
+    ``R`` (5, n) holds r..r'''' and ``P`` (3, n) rho, rho', rho'' at the same instants.  Terms whose
+    force needs integrals of the reference (a rho-dependent parameter on ``integral`` or on a
+    forcing regressor) cannot be evaluated pointwise and are refused.
+    """
+
+    model: FeedforwardModel
+    variant: str = "dynamic"
+    rho_bar: object = None
+    name: str = ""
+
+    def __post_init__(self):
+        if self.model.spec.delay:
+            raise LpvffError("a delayed model is applied to a sampled reference (FeedforwardModel.force)")
+        if self.variant not in VARIANTS:
+            raise LpvffError(f"variant must be one of {VARIANTS}, got {self.variant!r}")
+        for term in self.model.spec.terms:
+            varying = not all(self.model.parameters[c].is_constant for c in term.columns)
+            if varying and self.variant == "dynamic" and (term.order is None or term.order < 1):
+                raise LpvffError(f"term '{term.name}': a rho-dependent parameter on '{term.regressor}' needs "
+                                 "the reference's integral or start; apply the model to a sampled reference")
+
+    def force(self, R, P) -> np.ndarray:
+        R = np.asarray(R, dtype=float)
+        P = np.asarray(P, dtype=float)
+        model, n = self.model, self.model.spec.integrations
+        rho, drho, ddrho = P
+        u = np.zeros(R.shape[1])
+        for term in model.spec.terms:
+            m = term.order
+            for k, col in enumerate(term.columns):
+                pf = model.parameters[col]
+                if self.variant == "lti":
+                    bar = self.rho_bar if self.rho_bar is not None else np.mean(np.asarray(model.rho_range, float), axis=-1)
+                    pf = pf.frozen(bar)
+                if m is None:
+                    s_n = force_columns(term, R[0], R[1])[k]
+                else:
+                    s_n = R[m + n]
+                if self.variant != "dynamic" or pf.is_constant:
+                    u = u + pf(rho) * s_n
+                    continue
+                th = pf.time_derivatives(rho, drho, ddrho)
+                for j in range(n + 1):
+                    u = u + comb(n, j) * th[j] * R[m + n - j]
+        return u
+
+
+def load_model(path) -> FeedforwardModel:
+    """Read a model file (the JSON of ``identify --json`` or ``diagnose --json``); one-line errors."""
+    d = _read_json(path, "model")
+    if not isinstance(d, Mapping) or "model" not in d:
+        raise LpvffError(f"{path}: not a model file (no 'model' key; write one with identify --json)")
+    return FeedforwardModel.from_dict(d["model"], f"{os.fspath(path)}: model")
