@@ -1,17 +1,25 @@
 """Reading, checking and writing measured records.
 
-A record is a set of equally long, uniformly sampled signals stored either as
+A record is a set of equally long, uniformly sampled signals stored as
 
 * ``.csv``: one header row with the column names, then one comma-separated row
   per sample (blank lines and lines starting with ``#`` after the header are
   skipped; a header written as ``# t,r,rho,...`` by :func:`numpy.savetxt` is
-  accepted), or
+  accepted),
 * ``.npz``: one 1-D array per column (an ``(N, 1)`` or ``(1, N)`` array is
-  flattened).
+  flattened), or
+* a folder holding one ``.npy`` file per column (``t.npy``, ``r.npy``, ...),
+  read memory-mapped (``np.load(mmap_mode='r')``) for records larger than
+  memory: every check on such a record runs block-wise (:data:`BLOCK` rows at a
+  time).
 
 Columns (SI units): ``t`` time [s], ``r`` reference position [m], ``rho``
-scheduling variable, ``u`` actuator force [N], ``y`` measured position [m].
-Extra columns are ignored.
+scheduling variable (or ``rho_1``, ``rho_2``, ... for a scheduling variable of
+several dimensions: ``record.rho`` then has shape ``(N, d)``), ``u`` actuator
+force [N], ``y`` measured position [m], and the optional integer column
+``experiment``: rows with the same value form one contiguous experiment (each
+starting at rest); :meth:`Record.experiments` yields them. Extra columns are
+ignored.
 
 Every problem with a file is raised as :class:`~lpvff.errors.DataError` with a
 single-line message naming the file and, where relevant, the column and row.
@@ -21,11 +29,14 @@ csv file the message also gives the line number in the file.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import os
+import re
+import shutil
 import tempfile
 import warnings
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -40,23 +51,44 @@ __all__ = [
     "check_rho_spread",
     "check_output_path",
     "atomic_write",
+    "quantisation_step",
     "COLUMNS",
     "REFERENCE_COLUMNS",
+    "EXPERIMENT",
     "JITTER_TOLERANCE",
+    "BLOCK",
 ]
 
 #: All columns of a measured record, in their canonical order.
 COLUMNS = ("t", "r", "rho", "u", "y")
 #: The columns a reference file needs.
 REFERENCE_COLUMNS = ("t", "r", "rho")
+#: Name of the optional integer column that numbers the experiments of a file.
+EXPERIMENT = "experiment"
 #: Accepted relative deviation of a time step from the median time step.
 JITTER_TOLERANCE = 1e-4
 #: Saturation: a run at the extreme value of ``u`` is refused when it is at
 #: least this fraction of the record *and* at least SATURATION_MIN_RUN samples.
 SATURATION_FRACTION = 0.01
 SATURATION_MIN_RUN = 10
+#: A quantised ``u`` (values on a grid of step q) sits on its extreme level for
+#: many samples at every smooth peak. Such a run is refused as saturation only
+#: when a quadratic through the samples on both sides of it rises above the level
+#: by more than this many steps q (a clipped force would have gone on rising).
+SATURATION_EXCESS_STEPS = 3.0
+#: Fewest samples of one experiment.
+MIN_EXPERIMENT_SAMPLES = 10
+#: Rows per block of the block-wise checks (a memory-mapped record is never
+#: read into memory as a whole).
+BLOCK = 1 << 20
 
 _SUPPORTED = (".csv", ".npz")
+_RHO_K = re.compile(r"rho_(\d+)")
+
+
+def _blocks(start: int, stop: int, size: int = BLOCK) -> Iterator[tuple[int, int]]:
+    for lo in range(start, stop, size):
+        yield lo, min(stop, lo + size)
 
 
 # --------------------------------------------------------------------------
@@ -77,7 +109,69 @@ def _as_vector(name: str, value, source: str = "") -> np.ndarray:
             raise DataError(
                 f"{where}column '{name}' must be one-dimensional, got an array of shape {arr.shape}"
             )
+    # a float64 memory map stays a (read-only) view of the file
     return np.ascontiguousarray(arr, dtype=np.float64)
+
+
+def _as_rho(value, source: str = "") -> np.ndarray:
+    arr = np.asarray(value)
+    if arr.ndim == 2 and arr.shape[1] >= 1 and arr.shape[0] != 1:
+        if arr.dtype.kind not in "biuf":
+            where = f"{source}: " if source else ""
+            raise DataError(f"{where}column 'rho' is not real-valued numeric data (dtype {arr.dtype})")
+        return np.ascontiguousarray(arr, dtype=np.float64)
+    return _as_vector("rho", arr, source)
+
+
+def _experiment_bounds(e: np.ndarray, path: str = "",
+                       where: Callable[[int], str] | None = None) -> list[tuple[int, int, int]]:
+    """``[(label, start, stop), ...]`` of the contiguous experiments; refuses a bad column."""
+    where = where or (lambda i: f"row {i}")
+    src = f"{path}: " if path else ""
+    n = e.size
+    bounds: list[list[int]] = []
+    seen: dict[int, int] = {}
+    for lo, hi in _blocks(0, n):
+        blk = np.asarray(e[lo:hi])
+        if blk.dtype.kind == "f":
+            bad = ~np.isfinite(blk) | (blk != np.round(blk)) | (np.abs(blk) > 2.0**53)
+            if bad.any():
+                i = lo + int(np.argmax(bad))
+                raise DataError(
+                    f"{src}column '{EXPERIMENT}' is not an integer at {where(i)} (value {float(e[i]):.17g}); "
+                    f"it numbers the experiments"
+                )
+        elif blk.dtype.kind not in "biu":
+            raise DataError(f"{src}column '{EXPERIMENT}' is not integer data (dtype {blk.dtype})")
+        blk = blk.astype(np.int64, copy=False)
+        change = np.flatnonzero(np.diff(blk)) + 1
+        starts = ([0] if lo == 0 or int(blk[0]) != bounds[-1][0] else []) + change.tolist()
+        for s in starts:
+            label = int(blk[s])
+            if bounds:
+                bounds[-1][2] = lo + s
+            if label in seen:
+                raise DataError(
+                    f"{src}column '{EXPERIMENT}' is not contiguous: experiment {label} (from row "
+                    f"{seen[label]}) starts again at {where(lo + s)}; the rows of one experiment "
+                    f"must be contiguous"
+                )
+            seen[label] = lo + s
+            bounds.append([label, lo + s, n])
+    return [tuple(b) for b in bounds]
+
+
+def _as_experiment(value, n: int, source: str = "") -> np.ndarray:
+    arr = np.asarray(value)
+    if arr.ndim != 1:
+        arr = _as_vector(EXPERIMENT, arr, source)
+    if arr.dtype.kind not in "biuf":
+        src = f"{source}: " if source else ""
+        raise DataError(f"{src}column '{EXPERIMENT}' is not integer data (dtype {arr.dtype})")
+    if arr.dtype == np.int64:
+        return arr
+    _experiment_bounds(arr, source)  # refuses non-integer values, naming the row
+    return arr.astype(np.int64)
 
 
 @dataclass(frozen=True, eq=False)
@@ -85,8 +179,13 @@ class Record:
     """One measured (or reference) record.
 
     ``t``, ``r`` and ``rho`` are always present; ``u`` (force) and ``y``
-    (measured position) are ``None`` for a reference. All arrays are 1-D
-    float64 arrays of equal length (converted on construction).
+    (measured position) are ``None`` for a reference. ``t, r, u, y`` are 1-D
+    float64 arrays of equal length N (converted on construction; a float64
+    memory map stays memory-mapped); ``rho`` is ``(N,)`` for one scheduling
+    dimension and ``(N, d)`` for columns ``rho_1..rho_d``. ``experiment`` is
+    an int64 array (N) numbering contiguous experiments, or None (the record is
+    one experiment). ``first_row`` is the file row of this record's row 0 (non-zero
+    for the sub-records of :meth:`experiments`), so that messages can name file rows.
     """
 
     t: np.ndarray
@@ -95,6 +194,8 @@ class Record:
     u: np.ndarray | None = None
     y: np.ndarray | None = None
     source: str = ""
+    experiment: np.ndarray | None = None
+    first_row: int = 0
 
     def __post_init__(self):
         lengths = {}
@@ -104,12 +205,20 @@ class Record:
                 if name in REFERENCE_COLUMNS:
                     raise DataError(f"{self._where()}column '{name}' is required")
                 continue
-            arr = _as_vector(name, value, self.source)
+            arr = _as_rho(value, self.source) if name == "rho" else _as_vector(name, value, self.source)
             object.__setattr__(self, name, arr)
-            lengths[name] = arr.size
+            lengths[name] = arr.shape[0]
+        if self.experiment is not None:
+            arr = _as_experiment(self.experiment, lengths["t"], self.source)
+            object.__setattr__(self, "experiment", arr)
+            lengths[EXPERIMENT] = arr.size
         if len(set(lengths.values())) > 1:
             desc = ", ".join(f"{k}: {v}" for k, v in lengths.items())
             raise DataError(f"{self._where()}columns have unequal lengths ({desc})")
+        object.__setattr__(self, "first_row", int(self.first_row))
+        bounds = (_experiment_bounds(self.experiment, self.source) if self.experiment is not None
+                  else [(None, 0, self.n)])
+        object.__setattr__(self, "_bounds", bounds)
 
     def _where(self) -> str:
         return f"{self.source}: " if self.source else ""
@@ -120,29 +229,86 @@ class Record:
         return int(self.t.size)
 
     @property
+    def dims(self) -> int:
+        """Number of dimensions of the scheduling variable (1 for a column ``rho``)."""
+        return 1 if self.rho.ndim == 1 else int(self.rho.shape[1])
+
+    @property
+    def rho_names(self) -> tuple[str, ...]:
+        """File column names of ``rho``: ``('rho',)`` or ``('rho_1', ..., 'rho_d')``."""
+        if self.rho.ndim == 1:
+            return ("rho",)
+        return tuple(f"rho_{k + 1}" for k in range(self.dims))
+
+    @property
     def Ts(self) -> float:
-        """Mean sample time [s]."""
-        if self.n < 2:
+        """Mean sample time [s] (over the steps within the experiments)."""
+        steps = sum(stop - start - 1 for _, start, stop in self._bounds)
+        if steps < 1:
             raise DataError(f"{self._where()}a sample time needs at least 2 samples")
-        return float((self.t[-1] - self.t[0]) / (self.n - 1))
+        span = sum(float(self.t[stop - 1] - self.t[start]) for _, start, stop in self._bounds)
+        return span / steps
 
     @property
     def columns(self) -> tuple[str, ...]:
-        """Names of the columns that are present."""
-        return tuple(c for c in COLUMNS if getattr(self, c) is not None)
+        """Names of the columns that are present (``rho`` stands for all its dimensions)."""
+        names = tuple(c for c in COLUMNS if getattr(self, c) is not None)
+        return names + ((EXPERIMENT,) if self.experiment is not None else ())
 
     def as_dict(self) -> dict[str, np.ndarray]:
-        """The present columns as a ``{name: array}`` dict."""
+        """The present columns as a ``{name: array}`` dict (``rho`` possibly ``(N, d)``)."""
         return {c: getattr(self, c) for c in self.columns}
+
+    def file_columns(self) -> dict[str, np.ndarray]:
+        """The columns as they are written to a file: ``rho`` split into ``rho_1..rho_d``."""
+        out = {}
+        for c in self.columns:
+            if c == "rho" and self.rho.ndim == 2:
+                for k, name in enumerate(self.rho_names):
+                    out[name] = self.rho[:, k]
+            else:
+                out[c] = getattr(self, c)
+        return out
+
+    def experiment_bounds(self) -> list[tuple[int | None, int, int]]:
+        """``[(label, start, stop), ...]``: rows ``start:stop`` form experiment ``label``
+        (one entry ``(None, 0, n)`` when the record has no ``experiment`` column)."""
+        return list(self._bounds)
+
+    @property
+    def n_experiments(self) -> int:
+        return len(self._bounds)
+
+    def rows(self, start: int, stop: int) -> "Record":
+        """The sub-record of rows ``start:stop`` (views, no copy)."""
+        def cut(a):
+            return None if a is None else a[start:stop]
+        return Record(t=cut(self.t), r=cut(self.r), rho=cut(self.rho), u=cut(self.u),
+                      y=cut(self.y), source=self.source, experiment=cut(self.experiment),
+                      first_row=self.first_row + start)
+
+    def experiments(self) -> Iterator["Record"]:
+        """The experiments as sub-records (contiguous rows; the record itself without a column)."""
+        if self.experiment is None:
+            yield self
+            return
+        for _, start, stop in self._bounds:
+            yield self.rows(start, stop)
+
+    def replace(self, **changes) -> "Record":
+        """A copy with some columns replaced (``dataclasses.replace``)."""
+        return dataclasses.replace(self, **changes)
 
     def reference(self) -> "Record":
         """This record's reference part (``t``, ``r``, ``rho``; ``u``, ``y`` None)."""
-        return Record(t=self.t, r=self.r, rho=self.rho, u=None, y=None, source=self.source)
+        return Record(t=self.t, r=self.r, rho=self.rho, u=None, y=None, source=self.source,
+                      experiment=self.experiment, first_row=self.first_row)
 
     def __repr__(self) -> str:
         src = f" from {self.source!r}" if self.source else ""
         ts = f", Ts={self.Ts:.6g}" if self.n >= 2 else ""
-        return f"Record(n={self.n}{ts}, columns={','.join(self.columns)}{src})"
+        exp = f", experiments={self.n_experiments}" if self.experiment is not None else ""
+        return f"Record(n={self.n}{ts}, columns={','.join(self.columns)}{exp}{src})"
 
 
 # --------------------------------------------------------------------------
@@ -151,24 +317,86 @@ class Record:
 
 
 def _check_input_path(path) -> tuple[str, str]:
+    """``(path, kind)`` with kind ``.csv``, ``.npz`` or ``dir`` (a folder of .npy columns)."""
     try:
         spath = os.fspath(path)
     except TypeError:
         raise DataError(f"not a file path: {path!r}") from None
+    if os.path.isdir(spath):
+        if not any(f.endswith(".npy") for f in _listdir(spath)):
+            raise DataError(
+                f"{spath}: is a directory without .npy files, not a data file (a folder data "
+                f"file holds one .npy file per column: t.npy, r.npy, ...)"
+            )
+        return spath, "dir"
     ext = os.path.splitext(spath)[1].lower()
     if ext not in _SUPPORTED:
         shown = ext if ext else "no extension"
-        raise DataError(f"{spath}: unsupported file type ({shown}); use .csv or .npz")
+        raise DataError(
+            f"{spath}: unsupported file type ({shown}); use .csv, .npz or a folder of .npy files"
+        )
     if not os.path.exists(spath):
         raise DataError(f"{spath}: file not found")
-    if os.path.isdir(spath):
-        raise DataError(f"{spath}: is a directory, not a data file")
     try:
         if os.path.getsize(spath) == 0:
             raise DataError(f"{spath}: file is empty")
     except OSError as exc:
         raise DataError(f"{spath}: cannot read file ({exc.strerror or exc})") from None
     return spath, ext
+
+
+def _listdir(path: str) -> list[str]:
+    try:
+        return sorted(os.listdir(path))
+    except OSError as exc:
+        raise DataError(f"{path}: cannot read directory ({exc.strerror or exc})") from None
+
+
+def _resolve_columns(path: str, needed: Sequence[str], available: Sequence[str],
+                     header_line=None) -> list[str]:
+    """The file columns to read for the ``needed`` canonical columns.
+
+    ``rho`` is either one column ``rho`` or the columns ``rho_1..rho_d``
+    (numbered without gaps, not both forms); ``experiment`` is added when present.
+    """
+    numbered: dict[int, str] = {}
+    for name in available:
+        m = _RHO_K.fullmatch(name)
+        if m:
+            k = int(m.group(1))
+            if k < 1 or m.group(1) != str(k):
+                raise DataError(
+                    f"{path}: column '{name}': the dimensions of rho are numbered rho_1, rho_2, ... "
+                    f"(no rho_0, no leading zeros)"
+                )
+            numbered[k] = name
+    wants_rho = "rho" in needed
+    if numbered and wants_rho:
+        if "rho" in available:
+            first = numbered[min(numbered)]
+            raise DataError(
+                f"{path}: has both a column 'rho' and '{first}'; give one column 'rho' or the "
+                f"columns rho_1..rho_d, not both"
+            )
+        gaps = [k for k in range(1, max(numbered) + 1) if k not in numbered]
+        if gaps:
+            found = ", ".join(numbered[k] for k in sorted(numbered))
+            raise DataError(
+                f"{path}: column 'rho_{gaps[0]}' is missing (found {found}); the dimensions of rho "
+                f"must be numbered rho_1..rho_d without gaps"
+            )
+    multi = bool(numbered) and wants_rho
+    required = [c for c in needed if not (multi and c == "rho")]
+    _require_columns(path, required, available, header_line=header_line)
+    names = []
+    for c in needed:
+        if c == "rho" and multi:
+            names.extend(numbered[k] for k in sorted(numbered))
+        else:
+            names.append(c)
+    if EXPERIMENT in available:
+        names.append(EXPERIMENT)
+    return names
 
 
 def _is_number(text: str) -> bool:
@@ -304,9 +532,8 @@ def _read_csv_slow(layout: _CsvLayout, wanted: Sequence[int]) -> np.ndarray:
     return np.asarray(rows, dtype=np.float64)
 
 
-def _read_csv(path: str, columns: Sequence[str]):
-    layout = _CsvLayout(path)
-    _require_columns(path, columns, layout.names, header_line=layout.header_line)
+def _read_csv(layout: _CsvLayout, columns: Sequence[str]):
+    path = layout.path
     wanted = [layout.names.index(c) for c in columns]
     data = None
     if not layout.trailing_comma:
@@ -331,6 +558,7 @@ def _read_csv(path: str, columns: Sequence[str]):
         except OSError as exc:
             raise DataError(f"{path}: cannot read file ({exc.strerror or exc})") from None
     arrays = {c: np.ascontiguousarray(data[:, k]) for k, c in enumerate(columns)}
+    del data
 
     def where(row: int) -> str:
         lineno = layout.line_of(row)
@@ -355,7 +583,7 @@ def _require_columns(path: str, columns: Sequence[str], available: Sequence[str]
     raise DataError(msg)
 
 
-def _read_npz(path: str, columns: Sequence[str]):
+def _read_npz(path: str, needed: Sequence[str]):
     try:
         archive = np.load(path, allow_pickle=False)
     except PermissionError as exc:
@@ -365,8 +593,7 @@ def _read_npz(path: str, columns: Sequence[str]):
     if not isinstance(archive, np.lib.npyio.NpzFile):
         raise DataError(f"{path}: not a .npz archive (holds a single array)")
     with archive:
-        names = list(archive.files)
-        _require_columns(path, columns, names)
+        columns = _resolve_columns(path, needed, list(archive.files))
         arrays = {}
         for c in columns:
             try:
@@ -383,12 +610,34 @@ def _read_npz(path: str, columns: Sequence[str]):
     return arrays, where
 
 
+def _read_folder(path: str, needed: Sequence[str]):
+    files = {f[:-4]: os.path.join(path, f) for f in _listdir(path) if f.endswith(".npy")}
+    columns = _resolve_columns(path, needed, list(files))
+    arrays = {}
+    for c in columns:
+        try:
+            raw = np.load(files[c], mmap_mode="r", allow_pickle=False)
+        except PermissionError as exc:
+            raise DataError(f"{path}: column '{c}' ({c}.npy) cannot be read ({exc.strerror or exc})") from None
+        except ValueError:
+            raise DataError(f"{path}: column '{c}' ({c}.npy) is not a numeric .npy array") from None
+        except Exception:
+            raise DataError(f"{path}: column '{c}' ({c}.npy) is not a valid .npy file") from None
+        arrays[c] = _as_vector(c, raw, path)
+
+    def where(row: int) -> str:
+        return f"row {row}"
+
+    return arrays, where
+
+
 def _check_arrays(
     path: str,
     arrays: Mapping[str, np.ndarray],
     where: Callable[[int], str],
     min_samples: int,
-) -> None:
+) -> list[tuple[int | None, int, int]]:
+    """All content checks of a file's columns (block-wise); returns the experiment bounds."""
     lengths = {c: a.size for c, a in arrays.items()}
     if len(set(lengths.values())) > 1:
         desc = ", ".join(f"{c}: {n}" for c, n in lengths.items())
@@ -399,36 +648,90 @@ def _check_arrays(
     if n < min_samples:
         raise DataError(f"{path}: too short: {n} samples, at least {min_samples} needed")
     for c, a in arrays.items():
-        bad = ~np.isfinite(a)
-        if bad.any():
-            i = int(np.argmax(bad))
-            raise DataError(f"{path}: column '{c}' has a non-finite value ({a[i]}) at {where(i)}")
+        for lo, hi in _blocks(0, n):
+            bad = ~np.isfinite(a[lo:hi])
+            if bad.any():
+                i = lo + int(np.argmax(bad))
+                raise DataError(f"{path}: column '{c}' has a non-finite value ({a[i]}) at {where(i)}")
+    if EXPERIMENT in arrays:
+        bounds = _experiment_bounds(arrays[EXPERIMENT], path, where)
+        for label, start, stop in bounds:
+            if stop - start < MIN_EXPERIMENT_SAMPLES:
+                raise DataError(
+                    f"{path}: experiment {label} ({where(start)} to row {stop - 1}) has "
+                    f"{stop - start} samples, at least {MIN_EXPERIMENT_SAMPLES} needed"
+                )
+    else:
+        bounds = [(None, 0, n)]
     if "t" in arrays:
-        _check_time(path, arrays["t"], where)
+        _check_time(path, arrays["t"], where, bounds)
     if "u" in arrays:
         _check_saturation(path, arrays["u"], where)
+    return bounds
 
 
-def _check_time(path: str, t: np.ndarray, where: Callable[[int], str]) -> None:
-    if t.size < 2:
+def _check_time(path: str, t: np.ndarray, where: Callable[[int], str],
+                bounds: Sequence[tuple[int | None, int, int]] | None = None) -> None:
+    """Strictly increasing and uniform within each experiment, one step for all of them.
+
+    The reference step is the median step over the first :data:`BLOCK` rows of the
+    first experiment (the median over the whole record for a record of that size).
+    """
+    bounds = bounds or [(None, 0, t.size)]
+    _, s0, e0 = bounds[0]
+    if e0 - s0 < 2:
         return
-    dt = np.diff(t)
-    nonpos = dt <= 0
-    if nonpos.any():
-        i = int(np.argmax(nonpos)) + 1
-        raise DataError(
-            f"{path}: column 't' is not strictly increasing at {where(i)} "
-            f"(t = {t[i]:.12g} after {t[i - 1]:.12g})"
-        )
-    h = float(np.median(dt))
-    dev = np.abs(dt - h) > JITTER_TOLERANCE * h
-    if dev.any():
-        i = int(np.argmax(dev)) + 1
-        raise DataError(
-            f"{path}: column 't' is not uniformly sampled at {where(i)}: step {dt[i - 1]:.9g} s vs "
-            f"median step {h:.9g} s (relative deviation {abs(dt[i - 1] - h) / h:.2g} > "
-            f"{JITTER_TOLERANCE:g}; resample, or write t with more digits)"
-        )
+    h = float(np.median(np.diff(t[s0:min(e0, s0 + BLOCK + 1)])))
+    for label, start, stop in bounds:
+        inside = f" (experiment {label})" if label is not None else ""
+        for lo, hi in _blocks(start, stop - 1):
+            seg = np.asarray(t[lo:hi + 1])
+            dt = np.diff(seg)
+            nonpos = dt <= 0
+            if nonpos.any():
+                i = lo + int(np.argmax(nonpos)) + 1
+                hint = ""
+                if label is None and t[i] < t[i - 1]:
+                    hint = ("; if experiments were joined here, number them in an integer "
+                            f"'{EXPERIMENT}' column")
+                raise DataError(
+                    f"{path}: column 't' is not strictly increasing at {where(i)}{inside} "
+                    f"(t = {t[i]:.12g} after {t[i - 1]:.12g}){hint}"
+                )
+            dev = np.abs(dt - h) > JITTER_TOLERANCE * h
+            if dev.any():
+                k = int(np.argmax(dev))
+                i = lo + k + 1
+                raise DataError(
+                    f"{path}: column 't' is not uniformly sampled at {where(i)}{inside}: step "
+                    f"{dt[k]:.9g} s vs median step {h:.9g} s (relative deviation "
+                    f"{abs(dt[k] - h) / h:.2g} > {JITTER_TOLERANCE:g}; resample, or write t with "
+                    f"more digits)"
+                )
+
+
+def _runs_at(a: np.ndarray, value: float, min_len: int) -> list[tuple[int, int]]:
+    """``[(start, length), ...]`` of the runs of ``a == value`` at least ``min_len`` long (block-wise)."""
+    runs: list[tuple[int, int]] = []
+    open_start = -1  # start of a run that reaches the end of the previous block
+    n = a.size
+    for lo, hi in _blocks(0, n):
+        mask = np.asarray(a[lo:hi]) == value
+        padded = np.concatenate(([False], mask, [False])).astype(np.int8)
+        edges = np.diff(padded)
+        starts = (np.flatnonzero(edges == 1) + lo).tolist()
+        ends = (np.flatnonzero(edges == -1) + lo).tolist()
+        if open_start >= 0:
+            if starts and starts[0] == lo:
+                starts[0] = open_start
+            elif lo - open_start >= min_len:
+                runs.append((open_start, lo - open_start))
+            open_start = -1
+        if ends and ends[-1] == hi and hi < n:
+            open_start = starts.pop()
+            ends.pop()
+        runs.extend((s, e - s) for s, e in zip(starts, ends) if e - s >= min_len)
+    return runs
 
 
 def _longest_run(mask: np.ndarray) -> tuple[int, int]:
@@ -444,26 +747,84 @@ def _longest_run(mask: np.ndarray) -> tuple[int, int]:
     return int(lengths[k]), int(starts[k])
 
 
+def quantisation_step(x, max_samples: int = BLOCK) -> float | None:
+    """The step q of a quantised signal (all values on a grid ``x0 + k q``), or None.
+
+    Judged on the first ``max_samples`` values: the signal counts as quantised
+    when it takes at most a quarter as many distinct values as it has samples and
+    all gaps between its sorted distinct values are whole multiples of the
+    smallest one.
+    """
+    s = np.asarray(x[:max_samples], dtype=float)
+    if s.size < 8:
+        return None
+    v = np.unique(s)
+    if v.size < 3 or v.size > s.size // 4:
+        return None
+    span = float(v[-1] - v[0])
+    keep = np.concatenate(([True], np.diff(v) > 1e-9 * span))
+    v = v[keep]
+    gaps = np.diff(v)
+    if gaps.size < 2:
+        return None
+    q = float(gaps.min())
+    ratio = gaps / q
+    if np.all(np.abs(ratio - np.round(ratio)) < 1e-3):
+        return q
+    return None
+
+
+def _clip_excess(u: np.ndarray, start: int, length: int, value: float, sign: float) -> float:
+    """How far a quadratic through the samples beside a run at ``value`` rises beyond it."""
+    n = u.size
+    m = max(length, SATURATION_MIN_RUN)
+    left = np.arange(max(0, start - m), start)
+    right = np.arange(start + length, min(n, start + length + m))
+    idx = np.concatenate([left, right])
+    if left.size < 3 or right.size < 3:
+        return math.inf  # the run touches an end of the record: cannot tell
+    centre = start + (length - 1) / 2
+    coef = np.polyfit(idx - centre, np.asarray(u[idx], dtype=float), 2)
+    inside = np.arange(start, start + length) - centre
+    return float(np.max(sign * (np.polyval(coef, inside) - value)))
+
+
 def _check_saturation(path: str, u: np.ndarray, where: Callable[[int], str]) -> None:
     n = u.size
-    lo, hi = float(u.min()), float(u.max())
+    lo = min(float(np.min(u[a:b])) for a, b in _blocks(0, n))
+    hi = max(float(np.max(u[a:b])) for a, b in _blocks(0, n))
     if lo == hi:
         raise DataError(f"{path}: column 'u' is constant ({hi:.6g}); the record has no excitation")
     limit = max(SATURATION_MIN_RUN, math.ceil(SATURATION_FRACTION * n))
-    for label, value in (("maximum", hi), ("minimum", lo)):
-        run, start = _longest_run(u == value)
-        if run >= limit:
+    q = None
+    for label, value, sign in (("maximum", hi, 1.0), ("minimum", lo, -1.0)):
+        runs = _runs_at(u, value, limit)
+        if not runs:
+            continue
+        if q is None:
+            q = quantisation_step(u) or 0.0
+        for start, run in sorted(runs, key=lambda r: -r[1]):
+            if q > 0:
+                excess = _clip_excess(u, start, run, value, sign)
+                if excess <= SATURATION_EXCESS_STEPS * q:
+                    continue  # a smooth peak of a quantised force, not a clip
+                beyond = (f"; its neighbours point to {value + sign * excess:.6g}"
+                          if math.isfinite(excess) else "")
+            else:
+                beyond = ""
             raise DataError(
                 f"{path}: column 'u' is saturated: {run} consecutive samples sit exactly at its "
-                f"{label} {value:.6g} from {where(start)} (clipped actuator?)"
+                f"{label} {value:.6g} from {where(start)} (clipped actuator?{beyond})"
             )
 
 
 def load_record(path, columns: Sequence[str] = COLUMNS, min_samples: int = 100) -> Record:
-    """Read and check a record from a ``.csv`` or ``.npz`` file.
+    """Read and check a record from a ``.csv`` or ``.npz`` file or a folder of ``.npy`` files.
 
     ``columns`` are the required columns (``t``, ``r`` and ``rho`` are always
-    required; ``u`` and ``y`` are returned as ``None`` unless requested).
+    required; ``u`` and ``y`` are returned as ``None`` unless requested; the
+    optional ``experiment`` column is read when present). A folder's columns stay
+    memory-mapped (except ``rho_1..rho_d``, which are stacked into one array).
     Raises :class:`DataError` with a one-line message on any problem.
     """
     columns = tuple(dict.fromkeys(columns))
@@ -471,15 +832,22 @@ def load_record(path, columns: Sequence[str] = COLUMNS, min_samples: int = 100) 
     if unknown:
         raise DataError(f"unknown column(s) requested: {', '.join(unknown)}; known: {','.join(COLUMNS)}")
     needed = tuple(c for c in COLUMNS if c in columns or c in REFERENCE_COLUMNS)
-    spath, ext = _check_input_path(path)
-    if ext == ".csv":
-        arrays, where = _read_csv(spath, needed)
-    else:
+    spath, kind = _check_input_path(path)
+    if kind == ".csv":
+        layout = _CsvLayout(spath)
+        names = _resolve_columns(spath, needed, layout.names, header_line=layout.header_line)
+        arrays, where = _read_csv(layout, names)
+    elif kind == ".npz":
         arrays, where = _read_npz(spath, needed)
+    else:
+        arrays, where = _read_folder(spath, needed)
     _check_arrays(spath, arrays, where, int(min_samples))
+    rho_cols = [c for c in arrays if _RHO_K.fullmatch(c)]
+    rho = np.column_stack([arrays[c] for c in rho_cols]) if rho_cols else arrays["rho"]
     return Record(
-        t=arrays["t"], r=arrays["r"], rho=arrays["rho"],
+        t=arrays["t"], r=arrays["r"], rho=rho,
         u=arrays.get("u"), y=arrays.get("y"), source=spath,
+        experiment=arrays.get(EXPERIMENT),
     )
 
 
@@ -489,19 +857,21 @@ def load_reference(path, min_samples: int = 10) -> Record:
 
 
 def check_rho_spread(record: Record, what: str = "identify") -> None:
-    """Refuse a record whose scheduling variable ``rho`` (almost) does not vary."""
-    rho = np.asarray(record.rho, dtype=float)
+    """Refuse a record whose scheduling variable ``rho`` (or one of its dimensions) (almost) does not vary."""
+    rho = np.asarray(record.rho)
     src = f"{record.source}: " if record.source else ""
-    if rho.size == 0:
+    if rho.shape[0] == 0:
         raise DataError(f"{src}column 'rho' is empty; cannot {what}")
-    span = float(np.ptp(rho))
-    scale = max(1.0, float(np.max(np.abs(rho))))
-    distinct = int(np.unique(rho).size)
-    if span <= 1e-9 * scale or distinct < 5:
-        raise DataError(
-            f"{src}column 'rho' has (almost) no spread (range {span:.3g}, {distinct} distinct "
-            f"value{'s' if distinct != 1 else ''}); cannot {what} a rho-dependent model"
-        )
+    cols = [rho] if rho.ndim == 1 else [rho[:, k] for k in range(rho.shape[1])]
+    for name, col in zip(record.rho_names, cols):
+        span = float(np.ptp(col))
+        scale = max(1.0, float(np.max(np.abs(col))))
+        distinct = int(np.unique(col[:BLOCK]).size)
+        if span <= 1e-9 * scale or distinct < 5:
+            raise DataError(
+                f"{src}column '{name}' has (almost) no spread (range {span:.3g}, {distinct} distinct "
+                f"value{'s' if distinct != 1 else ''}); cannot {what} a rho-dependent model"
+            )
 
 
 # --------------------------------------------------------------------------
@@ -551,15 +921,22 @@ def atomic_write(path, write: Callable, binary: bool = False) -> None:
 
 def _mapping_of(record_or_mapping) -> dict[str, np.ndarray]:
     if isinstance(record_or_mapping, Record):
-        return record_or_mapping.as_dict()
+        return record_or_mapping.file_columns()
     if not isinstance(record_or_mapping, Mapping):
         raise DataError("save_record needs a Record or a mapping of column name to array")
     out = {}
     for name, value in record_or_mapping.items():
         name = str(name)
-        if not name or "," in name or "\n" in name:
+        if not name or "," in name or "\n" in name or os.sep in name:
             raise DataError(f"invalid column name {name!r}")
-        out[name] = _as_vector(name, value)
+        arr = np.asarray(value)
+        if name == EXPERIMENT and arr.dtype.kind in "biu":
+            out[name] = arr.reshape(-1).astype(np.int64)
+        elif name == "rho" and arr.ndim == 2 and arr.shape[0] != 1 and arr.shape[1] > 1:
+            for k in range(arr.shape[1]):
+                out[f"rho_{k + 1}"] = _as_vector(f"rho_{k + 1}", arr[:, k])
+        else:
+            out[name] = _as_vector(name, value)
     lengths = {c: a.size for c, a in out.items()}
     if len(set(lengths.values())) > 1:
         desc = ", ".join(f"{c}: {n}" for c, n in lengths.items())
@@ -569,24 +946,62 @@ def _mapping_of(record_or_mapping) -> dict[str, np.ndarray]:
     return out
 
 
-def save_record(path, record_or_mapping) -> None:
-    """Write a record (or ``{name: 1-D array}``) as ``.csv`` (header row) or ``.npz``.
+def _save_folder(spath: str, arrays: Mapping[str, np.ndarray]) -> None:
+    parent = os.path.dirname(os.path.abspath(spath))
+    if not os.path.isdir(parent):
+        raise DataError(f"cannot write record {spath}: directory {parent} does not exist")
+    if os.path.exists(spath) and not os.path.isdir(spath):
+        raise DataError(f"cannot write record {spath}: it exists and is not a folder")
+    tmp = tempfile.mkdtemp(prefix=f".{os.path.basename(spath)}.", suffix=".tmp", dir=parent)
+    try:
+        for name, arr in arrays.items():
+            out = np.lib.format.open_memmap(os.path.join(tmp, f"{name}.npy"), mode="w+",
+                                            dtype=arr.dtype, shape=arr.shape)
+            for lo, hi in _blocks(0, arr.size):
+                out[lo:hi] = arr[lo:hi]
+            out.flush()
+            del out
+        if os.path.isdir(spath):
+            shutil.rmtree(spath)
+        os.replace(tmp, spath)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
 
-    Values are written with 17 significant digits, so a csv round trip is exact.
-    The file is replaced atomically.
+
+def save_record(path, record_or_mapping) -> None:
+    """Write a record (or ``{name: array}``) as ``.csv`` (header row), ``.npz``, or a folder.
+
+    A path without an extension (or an existing folder) is written as a folder of
+    ``.npy`` files, one per column (block-wise, so a memory-mapped record is
+    copied without loading it). A ``rho`` of shape ``(N, d)`` is written as the
+    columns ``rho_1..rho_d``; an ``experiment`` column as integers. Values are
+    written with 17 significant digits, so a csv round trip is exact. The file is
+    replaced atomically.
     """
+    try:
+        raw = os.fspath(path)
+    except TypeError:
+        raise DataError(f"not a file path for the record: {path!r}") from None
+    ext = os.path.splitext(raw)[1].lower()
+    if ext == "" or os.path.isdir(raw):
+        _save_folder(raw, _mapping_of(record_or_mapping))
+        return
     spath = check_output_path(path, "record")
-    ext = os.path.splitext(spath)[1].lower()
     if ext not in _SUPPORTED:
-        raise DataError(f"{spath}: unsupported file type ({ext or 'no extension'}); use .csv or .npz")
+        raise DataError(
+            f"{spath}: unsupported file type ({ext}); use .csv, .npz or a path without "
+            f"extension (a folder of .npy files)"
+        )
     arrays = _mapping_of(record_or_mapping)
     if ext == ".csv":
         names = list(arrays)
-        table = np.column_stack([arrays[c] for c in names])
 
         def write(f):
             f.write(",".join(names) + "\n")
-            np.savetxt(f, table, fmt="%.17g", delimiter=",")
+            for lo, hi in _blocks(0, next(iter(arrays.values())).size):
+                table = np.column_stack([np.asarray(arrays[c][lo:hi], dtype=float) for c in names])
+                np.savetxt(f, table, fmt="%.17g", delimiter=",")
 
         atomic_write(spath, write)
     else:
