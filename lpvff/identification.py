@@ -39,7 +39,7 @@ from .errors import DataError, LpvffError
 from .estimator import KernelEstimator, LengthScaleMixture, integrate_length_scale
 from .feedforward import section52
 from .kernels import ConstantKernel, SquaredExponential
-from .model import FeedforwardModel, ModelSpec, nfold_integral, regressors as model_regressors
+from .model import FRICTION, NOISE_MODELS, FeedforwardModel, ModelSpec, nfold_integral, regressors as model_regressors
 
 METHODS = ("lowpass", "raw", "filtered_output")
 RAW_NOISE_LIMIT = 1e-3
@@ -51,6 +51,15 @@ LENGTH_SCALE_GRID = 13
 WEAK_EXCITATION = 0.1
 """Where a term's information density is below this fraction of its peak, theta rests on the prior."""
 NUISANCE = "nuisance_offset"
+STICK_FRACTION = 0.02
+"""With friction terms and the increments noise model, samples slower than this fraction of the peak
+speed are not fitted: in the stick/creep regime the friction force is set by the loop, not by the
+velocity (the inverse-model practice of the EMPS benchmark)."""
+
+
+def _moving(t, x) -> np.ndarray:
+    v = np.abs(signals.derivative(t, x, 1))
+    return v >= STICK_FRACTION * max(float(v.max()), 1e-300)
 
 
 def paper_regressors(t, y, cutoff: float | None = None) -> dict:
@@ -96,11 +105,12 @@ class Processing:
     sample_index: np.ndarray = field(repr=False)   # fitted samples (indices into the record)
     experiments: int = 1
     equations: int | None = None      # equations fitted when they are not the samples (instrumental variables)
+    noise_model: str = "w"            # white equation error on w ("w") or on its n-th increment ("increments")
 
     def to_dict(self) -> dict:
         return {"name": self.method, "cutoff_hz": self.cutoff_hz, "decimation": int(self.decimation),
                 "fitted_samples": int(self.sample_index.size), "noise_std": float(self.noise_std),
-                "experiments": int(self.experiments),
+                "experiments": int(self.experiments), "noise_model": self.noise_model,
                 **({"equations": int(self.equations)} if self.equations is not None else {})}
 
 
@@ -214,8 +224,8 @@ def _rho_range(rho) -> tuple:
 def identify(t, u, y, rho, *, spec: ModelSpec | None = None, experiment=None, method: str = "lowpass",
              solver: str = "scalable", w=None, cutoff: float | None = None, sigma: float | None = None,
              kernels: dict | None = None, decimate: bool = True, spacing: float = 1.0, edge: float = 1.0,
-             order: int = 4, integrate: bool = True, n_restarts: int = 2, random_state: int = 0
-             ) -> Identification:
+             order: int = 4, integrate: bool = True, noise_model: str | None = None, n_restarts: int = 2,
+             random_state: int = 0) -> Identification:
     """Identify the feedforward model ``spec`` (default: the paper's eq. 23a) from a closed-loop record.
 
     ``t, u, y`` are (N,), ``rho`` (N,) or (N, d); ``experiment`` an optional (N,) label per row.
@@ -226,10 +236,20 @@ def identify(t, u, y, rho, *, spec: ModelSpec | None = None, experiment=None, me
     sample), ``edge`` the cutoff periods dropped at each end of every experiment.  With
     ``integrate`` the length scale of a one-dimensional SE term is integrated out of the posterior
     (noisy fits only; :func:`lpvff.estimator.integrate_length_scale`).
+
+    ``noise_model`` (default: the spec's, :attr:`lpvff.model.ModelSpec.noise_model`): ``"w"`` (the
+    paper's: white equation error on w) or ``"increments"`` (white
+    error on the n-th increment of w, i.e. on the force: the same model, fitted after the n-th
+    difference of both sides, per experiment).  A force the model lacks at some instant (a
+    stick phase, a shock) leaves a ramp in w for the rest of the experiment; on the increments it
+    stays local.  The evidence of the two is comparable (:func:`compare_noise_models`).
     """
     spec = spec or ModelSpec.paper()
+    noise_model = noise_model or spec.noise_model
     if method not in METHODS:
         raise LpvffError(f"method must be one of {METHODS}, got {method!r}")
+    if noise_model not in NOISE_MODELS:
+        raise LpvffError(f"noise_model must be one of {NOISE_MODELS}, got {noise_model!r}")
     t, u, y, rho = _check(t, u, y, rho)
     parts = experiment_slices(t.size, experiment)
     for s in parts:
@@ -250,24 +270,28 @@ def identify(t, u, y, rho, *, spec: ModelSpec | None = None, experiment=None, me
         acc = np.concatenate([signals.second_derivative(t[s], y[s] - y[s][0])[1:-1] for s in parts])
         rel = np.sqrt(6) * sig / Ts**2 / max(float(np.sqrt(np.mean(acc**2))), 1e-300)
         if rel < RAW_NOISE_LIMIT:
-            return _fit_raw(spec, t, y, rho, w, parts, None, sig, solver, kernels, n_restarts, random_state)
+            return _fit_raw(spec, t, y, rho, w, parts, None, sig, solver, kernels, n_restarts, random_state,
+                            noise_model)
         longest = max(parts, key=lambda s: s.stop - s.start)
         cutoff = signals.choose_cutoff(t[longest], y[longest], sig)
     if method == "raw":
-        return _fit_raw(spec, t, y, rho, w, parts, cutoff, sig, solver, kernels, n_restarts, random_state)
+        return _fit_raw(spec, t, y, rho, w, parts, cutoff, sig, solver, kernels, n_restarts, random_state,
+                        noise_model)
     if method == "filtered_output" and cutoff is None:
         longest = max(parts, key=lambda s: s.stop - s.start)
         cutoff = signals.choose_cutoff(t[longest], y[longest], sig)
     if not 0 < cutoff < 0.5 / Ts:
         raise DataError(f"cutoff {cutoff:g} Hz must lie between 0 and the Nyquist frequency {0.5 / Ts:g} Hz")
 
-    idx, W, REG, nuis = [], [], {c: [] for c in spec.columns}, []
+    idx, W, REG, nuis, blocks = [], [], {c: [] for c in spec.columns}, [], []
+    increments = noise_model == "increments"
+    friction = any(t.regressor in FRICTION for t in spec.terms)
     for k, s in enumerate(parts):
         ts, ys, ws = t[s], y[s], w[s]
         n_e = ts.size
         if method == "filtered_output":
             reg = model_regressors(spec, ts, ys, smooth=signals.lowpass(ts, ys, cutoff, order))
-            keep = np.arange(n_e)
+            keep = np.arange(spec.integrations, n_e) if increments else np.arange(n_e)
             wf = ws
         else:
             dev = signals.lowpass(ts, ys - ys[0], cutoff, order)
@@ -278,24 +302,71 @@ def identify(t, u, y, rho, *, spec: ModelSpec | None = None, experiment=None, me
             q = max(1, int(round(spacing * max(1, int(np.floor(1 / (2 * cutoff * Ts))))))) if decimate else 1
             # drop the filter's edge transients, where filtering does not commute with the integral and
             # the derivative of the regressors (a record that starts and ends at rest loses nothing)
-            trim = max(1, int(np.ceil(edge / (cutoff * Ts))))
+            trim = max(1, int(np.ceil(edge / (cutoff * Ts))), spec.integrations if increments else 1)
             trim = min(trim, max(1, (n_e - 2 * MIN_FIT_SAMPLES) // 2))
             q = min(q, max(1, (n_e - 2 * trim) // MIN_FIT_SAMPLES))
             keep = np.arange(trim, n_e - trim)[::q]
+        if increments and friction:
+            keep = keep[_moving(ts, dev + ys[0] if method != "filtered_output" else signals.lowpass(ts, ys, cutoff, order))[keep]]
         idx.append(s.start + keep)
-        W.append(wf[keep])
-        for c in spec.columns:
-            REG[c].append(reg[c][keep])
-        nuis.append(k * np.ones(keep.size, dtype=int))
+        if increments:
+            # full-rate rows go to the estimator; the operator differences and then picks `keep`
+            W.append(wf)
+            for c in spec.columns:
+                REG[c].append(reg[c])
+            blocks.append((s.start, s.stop, keep, Ts))
+        else:
+            W.append(wf[keep])
+            for c in spec.columns:
+                REG[c].append(reg[c][keep])
+            nuis.append(k * np.ones(keep.size, dtype=int))
     idx = np.concatenate(idx)
     q_used = int(np.median(np.diff(idx))) if idx.size > 1 else 1
-    proc = Processing(method, float(cutoff), q_used if method == "lowpass" else 1, sig, idx, len(parts))
-    lab = np.concatenate(nuis)
+    proc = Processing(method, float(cutoff), q_used if method == "lowpass" else 1, sig, idx, len(parts),
+                      noise_model=noise_model)
     reg = {c: np.concatenate(v) for c, v in REG.items()}
+    if increments:
+        op = IncrementOperator(tuple(blocks), spec.integrations)
+        return _fit(spec, rho, reg, np.concatenate(W), proc, _rho_range(rho), "scalable", kernels,
+                    n_restarts, random_state, integrate, noisy=True, operator=op, fitted_rho=rho[idx])
+    lab = np.concatenate(nuis)
     for k in range(len(parts)):
         reg[f"{NUISANCE}_{k}" if len(parts) > 1 else NUISANCE] = (lab == k).astype(float)
     return _fit(spec, rho[idx], reg, np.concatenate(W), proc, _rho_range(rho), solver, kernels,
                 n_restarts, random_state, integrate, noisy=True)
+
+
+@dataclass(frozen=True)
+class IncrementOperator:
+    """The n-th difference (divided by Ts^n) of each experiment's rows, then the rows ``keep`` of each.
+
+    Applied by the estimator to ``w`` and to every feature column: the model in w is fitted with
+    white noise on its n-th increment (the force), not on w itself.
+    """
+
+    blocks: tuple        # (start, stop, keep, Ts) per experiment, keep indexes the experiment's rows
+    n: int
+
+    def __call__(self, A):
+        A = np.asarray(A, dtype=float)
+        out = []
+        for start, stop, keep, Ts in self.blocks:
+            X = A[start:stop]
+            D = np.zeros_like(X)
+            if self.n == 2:
+                D[1:-1] = (X[2:] - 2 * X[1:-1] + X[:-2]) / Ts**2
+            else:
+                D[1:] = (X[1:] - X[:-1]) / Ts
+            out.append(D[keep])
+        return np.vstack(out)
+
+    @property
+    def rows(self) -> int:
+        return int(sum(len(b[2]) for b in self.blocks))
+
+    def log_jacobian(self) -> float:
+        """``log |det|`` of the map from w to its increments on the fitted rows (every sample kept)."""
+        return float(-self.n * sum(len(keep) * np.log(Ts) for _, _, keep, Ts in self.blocks))
 
 
 def _term_of(spec: ModelSpec, column: str) -> str:
@@ -305,15 +376,31 @@ def _term_of(spec: ModelSpec, column: str) -> str:
     raise KeyError(column)
 
 
-def _fit_raw(spec, t, y, rho, w, parts, cutoff, sig, solver, kernels, n_restarts, random_state):
+def _fit_raw(spec, t, y, rho, w, parts, cutoff, sig, solver, kernels, n_restarts, random_state,
+             noise_model="w"):
     regs = [model_regressors(spec, t[s], y[s], smooth=signals.lowpass(t[s], y[s], cutoff)) for s in parts]
     reg = {c: np.concatenate([r[c] for r in regs]) for c in spec.columns}
+    if noise_model == "increments":
+        n = spec.integrations
+        friction = any(term.regressor in FRICTION for term in spec.terms)
+        keeps = []
+        for s in parts:
+            keep = np.arange(n, s.stop - s.start - (1 if n == 2 else 0))
+            if friction:
+                keep = keep[_moving(t[s], signals.lowpass(t[s], y[s], cutoff))[keep]]
+            keeps.append(keep)
+        blocks = tuple((s.start, s.stop, keep, signals.sample_time(t[s])) for s, keep in zip(parts, keeps))
+        idx = np.concatenate([s.start + b[2] for s, b in zip(parts, blocks)])
+        proc = Processing("raw", cutoff, 1, sig, idx, len(parts), noise_model="increments")
+        return _fit(spec, rho, reg, w, proc, _rho_range(rho), "scalable", kernels, n_restarts, random_state,
+                    integrate=False, noisy=False, operator=IncrementOperator(blocks, n), fitted_rho=rho[idx])
     proc = Processing("raw", cutoff, 1, sig, np.arange(t.size), len(parts))
     return _fit(spec, rho, reg, w, proc, _rho_range(rho), solver, kernels, n_restarts, random_state,
                 integrate=False, noisy=False)
 
 
-def _fit(spec, rho, reg, w, proc, rho_range, solver, kernels, n_restarts, random_state, integrate, noisy):
+def _fit(spec, rho, reg, w, proc, rho_range, solver, kernels, n_restarts, random_state, integrate, noisy,
+         operator=None, fitted_rho=None):
     ks = dict(kernels) if kernels else default_kernels(spec, rho)
     for c in reg:
         if c.startswith(NUISANCE) and c not in ks:
@@ -322,18 +409,22 @@ def _fit(spec, rho, reg, w, proc, rho_range, solver, kernels, n_restarts, random
     if missing:
         raise LpvffError(f"no kernel for {', '.join(missing)}")
     reg = {c: reg[c] for c in ks}
+    est_regressors, est_w = reg, w
     # noise-free records: the estimator's noise floor (1e-12 of mean(w^2)) keeps the factorisations
     # well posed; a filtered noisy record may sit below it, so the floor is lowered there
     est = KernelEstimator(ks, solver=solver, noise_variance=1e-4 if noisy else 1e-6,
                           noise_variance_bounds=(1e-20, 10.0) if noisy else (1e-12, 10.0),
-                          n_restarts=n_restarts, random_state=random_state)
+                          n_restarts=n_restarts, random_state=random_state, operator=operator)
     est.fit(rho, reg, w)
+    if operator is not None:
+        # the estimator saw the increments: the Identification's data are those it fitted
+        w, reg, rho = est.w_ * est.w_scale_, {c: operator(np.asarray(v)[:, None])[:, 0] for c, v in reg.items()}, fitted_rho
     mixture = None
     se = [c for c in spec.columns if isinstance(est.kernels.get(c), SquaredExponential)]
     if integrate and noisy and len(se) == 1 and np.ndim(rho) == 1:
         # the length scale is poorly determined where the record hardly excites the term:
         # integrate it out rather than plug in its most likely value (chapter 6)
-        mixture = integrate_length_scale(est, rho, reg, w, se[0], n_grid=LENGTH_SCALE_GRID)
+        mixture = integrate_length_scale(est, est.rho_, est_regressors, est_w, se[0], n_grid=LENGTH_SCALE_GRID)
     return Identification(spec, est, mixture, proc, rho_range, rho, w, reg)
 
 

@@ -19,11 +19,13 @@ Regressors (the command-line contract's names; ``x0`` the experiment's first sam
 ``integral`` ``int(x - x0)``, ``position`` ``x - x0``, ``velocity`` ``dx/dt``, ``acceleration``
 ``d2x/dt2``: derivatives of order -1, 0, 1, 2 (the force-domain term is the derivative of order
 ``order + n``).  Forces the paper's model may lack enter ``w`` as their n-fold integrals:
-``coulomb`` sign(dx/dt) (``smoothing`` > 0: tanh(v / smoothing)), ``offset`` 1, ``cogging`` sin and
+``coulomb`` sign(dx/dt) (``smoothing`` > 0: tanh(v / smoothing); a velocity below 1e-3 of the
+record's largest counts as rest, where the sign of a measured zero would be noise), ``offset`` 1, ``cogging`` sin and
 cos of 2 pi x / ``period`` (two parameters), ``viscous_positive`` dx/dt where it is positive,
 ``coulomb_positive`` 1 where dx/dt > 0 (with ``velocity`` and ``coulomb`` these make friction
 direction-dependent), ``legendre`` P_k((x - center)/scale), k = 1..degree (a smooth
-position-dependent force).  A top-level ``delay`` [s] evaluates every regressor at ``t + delay``.
+position-dependent force).  A top-level ``delay`` [s] evaluates every regressor at ``t + delay``;
+``noise`` says where the equation error is white (:attr:`ModelSpec.noise_model`).
 """
 from __future__ import annotations
 
@@ -45,6 +47,8 @@ DERIVATIVES = {"integral": -1, "position": 0, "velocity": 1, "acceleration": 2}
 FORCES = ("coulomb", "offset", "cogging", "viscous_positive", "coulomb_positive", "legendre")
 """Regressors that are forces entered in w as their n-fold integral."""
 KERNELS = ("constant", "se")
+NOISE_MODELS = ("w", "increments")
+FRICTION = ("coulomb", "coulomb_positive", "viscous_positive")
 TERM_KEYS = {"name", "regressor", "kernel", "period", "smoothing", "degree", "center", "scale"}
 MODEL_FORMAT = "lpvff-model"
 MODEL_VERSION = 1
@@ -141,8 +145,11 @@ class ModelSpec:
     terms: tuple[Term, ...]
     integrations: int = 2
     delay: float = 0.0
+    noise: str | None = None     # "w", "increments" or None (increments when a friction term is declared)
 
     def __post_init__(self):
+        if self.noise not in (None, *NOISE_MODELS):
+            raise LpvffError(f"noise must be one of {NOISE_MODELS}, got {self.noise!r}")
         if not self.terms:
             raise LpvffError("a model needs at least one term")
         if self.integrations not in (1, 2):
@@ -163,6 +170,18 @@ class ModelSpec:
     def columns(self) -> tuple[str, ...]:
         return tuple(c for t in self.terms for c in t.columns)
 
+    @property
+    def noise_model(self) -> str:
+        """Where the equation error is white: on ``w`` (the paper) or on its n-th increment (the force).
+
+        Declared by ``noise``; by default ``"increments"`` when the model has a friction term (a stick
+        phase, where friction is set by the loop, would leave a ramp in w for the rest of the record),
+        else ``"w"``.
+        """
+        if self.noise is not None:
+            return self.noise
+        return "increments" if any(t.regressor in FRICTION for t in self.terms) else "w"
+
     def term(self, name: str) -> Term:
         for t in self.terms:
             if t.name == name:
@@ -170,19 +189,21 @@ class ModelSpec:
         raise LpvffError(f"the model has no term {name!r} (terms: {', '.join(t.name for t in self.terms)})")
 
     def with_terms(self, *terms: Term) -> "ModelSpec":
-        return ModelSpec(self.terms + tuple(terms), self.integrations, self.delay)
+        return ModelSpec(self.terms + tuple(terms), self.integrations, self.delay, self.noise)
 
     def to_dict(self) -> dict:
         d = {"terms": [t.to_dict() for t in self.terms], "integrations": int(self.integrations)}
         if self.delay:
             d["delay"] = float(self.delay)
+        if self.noise is not None:
+            d["noise"] = self.noise
         return d
 
     @classmethod
     def from_dict(cls, d, where: str = "model spec") -> "ModelSpec":
         if not isinstance(d, Mapping):
             raise LpvffError(f"{where}: expected a JSON object with a 'terms' list")
-        unknown = set(d) - {"terms", "integrations", "delay"}
+        unknown = set(d) - {"terms", "integrations", "delay", "noise"}
         if unknown:
             raise LpvffError(f"{where}: unknown key(s) {', '.join(sorted(map(str, unknown)))}")
         terms = d.get("terms")
@@ -196,8 +217,11 @@ class ModelSpec:
         delay = d.get("delay", 0.0)
         if isinstance(delay, bool) or not isinstance(delay, (int, float)):
             raise LpvffError(f"{where}: 'delay' must be a number of seconds")
+        noise = d.get("noise")
+        if noise is not None and noise not in NOISE_MODELS:
+            raise LpvffError(f"{where}: 'noise' must be one of {', '.join(NOISE_MODELS)}, got {noise!r}")
         return cls(tuple(Term.from_dict(t, f"{where}: terms[{i}]") for i, t in enumerate(terms)), int(n),
-                   float(delay))
+                   float(delay), noise)
 
     @classmethod
     def load(cls, path) -> "ModelSpec":
@@ -239,6 +263,10 @@ def force_columns(term: Term, x, v) -> list[np.ndarray]:
     x = np.asarray(x, dtype=float)
     v = np.asarray(v, dtype=float)
     reg = term.regressor
+    if reg in ("coulomb", "coulomb_positive", "viscous_positive"):
+        # a velocity below 1e-3 of the largest counts as rest: the sign of a measured (noisy) zero is noise
+        vmax = float(np.max(np.abs(v))) if v.size else 0.0
+        v = np.where(np.abs(v) > 1e-3 * vmax, v, 0.0)
     if reg == "coulomb":
         return [np.tanh(v / term.smoothing) if term.smoothing > 0 else np.sign(v)]
     if reg == "offset":
