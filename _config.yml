@@ -10,6 +10,7 @@ logo: ""
 only_build_toc_files: true
 exclude_patterns:
   - _build
+  - .venv
   - README.md
   - .ci
   - tests
@@ -52,6 +53,8 @@ sphinx:
   # copies the MathJax files it ships into the output and points mathjax_path there.
   extra_extensions:
     - sphinx-mathjax-offline
+    # {exercise} / {solution} directives (solutions as dropdowns, closed until clicked)
+    - sphinx_exercise
   config:
     html_static_path: [book/_static]
     html_css_files: [lpvff.css]
