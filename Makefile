@@ -30,7 +30,7 @@ VENV_ORIGIN := a virtual environment of this checkout
 endif
 PY := $(VENV)/bin/python
 # pip as root outside a container warns; inside the environment the flag only silences that
-PIP := $(PY) -m pip --disable-pip-version-check --root-user-action=ignore
+PIP_INSTALL := $(PY) -m pip install --disable-pip-version-check --root-user-action=ignore
 
 ENV_HASH := $(shell cat environment.txt pyproject.toml | sha256sum | cut -c1-16)
 ENV_STAMP := $(VENV)/.lpvff-environment-$(ENV_HASH)
@@ -61,7 +61,7 @@ $(PY):
 
 $(ENV_STAMP): | $(PY)
 	@echo "== installing environment.txt into $(VENV) (pinned versions; lpvff itself editable)"
-	$(PIP) install -q -r environment.txt
+	$(PIP_INSTALL) -q -r environment.txt
 	@rm -f $(VENV)/.lpvff-environment-*
 	@touch $@
 	@echo "== environment ready: $$($(PY) --version), stamp $(notdir $@)"
