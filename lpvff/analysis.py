@@ -1,14 +1,19 @@
-"""Computations and figures behind the book's first two chapters.
+"""Reference computations for the book's first two chapters (the chapters check against them).
+
+The chapters compute their central results in their own cells and then assert that the
+functions here agree; ``tests/test_analysis.py`` pins the physics of each one.
 
 Chapter 1 (the problem):
 
-* :func:`plot_plant_schematic` - a sketch of the plant (the paper's Fig. 2);
-* :func:`frozen_response`, :func:`plot_frozen_bode` - the plant ``u -> y`` at frozen rho;
-* :func:`loop_response`, :func:`plot_loops`, :func:`margins_table` - the feedback loop;
-* :func:`frozen_inverse_series` - the frozen inverse expanded in ``s`` (which
-  coefficients survive once the zero ``c s + k`` is accounted for);
-* :func:`snap_force_comparison`, :func:`plot_snap_force` - the snap feedforward
-  ``theta(rho) r''''`` against the true ``d2/dt2 (theta(rho) r'')``.
+* :func:`frozen_response` - the plant ``u -> y`` at frozen rho (python-control), its
+  resonance and the peak of ``w^2 |G|``;
+* :func:`margins_table` - a text table of :func:`lpvff.controller.loop_margins` rows;
+* :func:`frozen_inverse_series`, :func:`jerk_coefficients` - the frozen inverse expanded
+  in ``s`` (which coefficients survive once the zero ``c s + k`` is accounted for);
+* :func:`snap_force_comparison` - the snap feedforward ``theta(rho) r''''`` against the
+  true ``d2/dt2 (theta(rho) r'')``, with an independent finite-difference check;
+* :func:`draw_plant_schematic` - drawing only: the sketch of the paper's Fig. 2 into
+  given axes.
 
 Chapter 2 (the change of variables ``w = iint u``):
 
@@ -17,16 +22,13 @@ Chapter 2 (the change of variables ``w = iint u``):
   :func:`example6_parameters` gives eq. (9)'s true parameters;
 * :func:`w_domain_check` - the w-domain relation on a simulated record (the
   paper's three-term model and the exact plant relation);
-* :func:`initial_condition_mismatch`, :func:`force_offset_drift`,
-  :func:`plot_offsets` - what the double integral does with a start away from
-  zero and with a force offset.
+* :func:`initial_condition_mismatch`, :func:`force_offset_drift` - what the double
+  integral does with a start away from zero and with a force offset.
 
-Everything here is plain numpy / python-control / sympy; figures are written to a
-PNG file and the figure object is returned closed.
+Everything here is plain numpy / python-control / sympy.  Nothing here writes a file:
+the chapters draw their figures in their own cells.
 """
 from __future__ import annotations
-
-from pathlib import Path
 
 import numpy as np
 
@@ -51,22 +53,6 @@ def _freqs(freqs_hz) -> np.ndarray:
     if f.ndim != 1 or f.size < 2 or np.any(f <= 0):
         raise LpvffError("freqs_hz must be a 1-D array of at least two positive frequencies [Hz]")
     return f
-
-
-def _save(fig, path):
-    import matplotlib.pyplot as plt
-
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=130, bbox_inches="tight")
-    plt.close(fig)
-    return fig
-
-
-def _colors(n):
-    import matplotlib.pyplot as plt
-
-    return plt.cm.viridis(np.linspace(0.0, 0.9, n))
 
 
 # --------------------------------------------------------- frozen-rho plant (ch. 1)
@@ -98,62 +84,7 @@ def frozen_response(plant: TwoMassSpringDamper, rhos, freqs_hz=None) -> dict:
             "peak_hz": peak, "resonance_hz": plant.resonance(rhos) / HZ}
 
 
-def plot_frozen_bode(plant: TwoMassSpringDamper, rhos, path, freqs_hz=None):
-    """Bode diagram of the frozen-rho plants, one line per rho; saved to ``path``."""
-    import matplotlib.pyplot as plt
-
-    fr = frozen_response(plant, rhos, freqs_hz)
-    fig, (ax_m, ax_p) = plt.subplots(2, 1, sharex=True, figsize=(7, 5.2))
-    for rho, m, p, c in zip(fr["rhos"], fr["magnitude"], fr["phase_deg"], _colors(fr["rhos"].size)):
-        ls = "--" if rho > plant.L / 2 else "-"     # k(rho) = k(L - rho): mirrored rhos overlap
-        ax_m.loglog(fr["freqs_hz"], m, ls, color=c, lw=1.2, label=rf"$\rho$ = {rho:.2f} m")
-        ax_p.semilogx(fr["freqs_hz"], p, ls, color=c, lw=1.2)
-    ax_m.axvspan(fr["resonance_hz"].min(), fr["resonance_hz"].max(), color="0.9", zorder=0)
-    ax_m.set_ylabel("|G| [m/N]")
-    ax_m.legend(fontsize=8, ncol=2)
-    ax_p.set_ylabel("phase [deg]")
-    ax_p.set_xlabel("frequency [Hz]")
-    for ax in (ax_m, ax_p):
-        ax.grid(True, which="both", alpha=0.3)
-    ax_m.set_title("Frozen-rho plant u -> y (shaded: resonance range)")
-    return _save(fig, path)
-
-
 # ------------------------------------------------------------------ loop (ch. 1)
-def loop_response(controller, plant: TwoMassSpringDamper, rhos, freqs_hz=None) -> dict:
-    """Open loop ``L = C G`` and sensitivity ``S = 1 / (1 + L)`` at frozen rho."""
-    import control as ct
-
-    rhos, f = _rhos(rhos), _freqs(freqs_hz)
-    C = controller.tf()
-    L = np.empty((rhos.size, f.size), dtype=complex)
-    for i, rho in enumerate(rhos):
-        L[i] = ct.frequency_response(C * plant.transfer_function(float(rho)), HZ * f).complex.ravel()
-    return {"rhos": rhos, "freqs_hz": f, "L": L, "S": 1 / (1 + L)}
-
-
-def plot_loops(controller, plant: TwoMassSpringDamper, rhos, path, freqs_hz=None):
-    """|L| and |S| of the frozen-rho loops; saved to ``path``."""
-    import matplotlib.pyplot as plt
-
-    lr = loop_response(controller, plant, rhos, freqs_hz)
-    fig, (ax_l, ax_s) = plt.subplots(1, 2, figsize=(9, 3.6))
-    for rho, L, S, c in zip(lr["rhos"], lr["L"], lr["S"], _colors(lr["rhos"].size)):
-        ls = "--" if rho > plant.L / 2 else "-"
-        ax_l.loglog(lr["freqs_hz"], np.abs(L), ls, color=c, lw=1.2, label=rf"$\rho$ = {rho:.2f} m")
-        ax_s.semilogx(lr["freqs_hz"], 20 * np.log10(np.abs(S)), ls, color=c, lw=1.2)
-    ax_l.axhline(1.0, color="k", lw=0.6)
-    ax_l.set_ylabel("|L| = |C G|")
-    ax_l.legend(fontsize=8)
-    ax_s.axhline(0.0, color="k", lw=0.6)
-    ax_s.set_ylabel("|S| [dB]")
-    for ax in (ax_l, ax_s):
-        ax.set_xlabel("frequency [Hz]")
-        ax.grid(True, which="both", alpha=0.3)
-    fig.tight_layout()
-    return _save(fig, path)
-
-
 def margins_table(rows) -> str:
     """Fixed-width text table of :func:`lpvff.controller.loop_margins` rows (3 digits)."""
     head = f"{'rho [m]':>8} {'GM [dB]':>8} {'PM [deg]':>9} {'f_c [Hz]':>9} {'mod. margin':>12} {'stable':>7}"
@@ -227,30 +158,6 @@ def snap_force_comparison(plant: TwoMassSpringDamper, trajectory, Ts: float, fd_
     fd_err = float(np.max(np.abs(fd - dyn.force(Rm, Rm[:3]))))
     return {"t": t, "R": R, "static": static, "true": true, "u_dyn": u_dyn,
             "fd_error": fd_err, "fd_scale": float(np.max(np.abs(true)))}
-
-
-def plot_snap_force(comp: dict, path):
-    """Top: the two snap forces; bottom: their difference ``u_dyn`` and the scheduling speed."""
-    import matplotlib.pyplot as plt
-
-    t = comp["t"]
-    fig, (ax1, ax2) = plt.subplots(2, 1, sharex=True, figsize=(7.5, 5))
-    ax1.plot(t, 1e3 * comp["static"], "--", color="C1", label=r"static: $\theta(\rho)\, r^{(4)}$")
-    ax1.plot(t, 1e3 * comp["true"], color="C0", lw=1.2,
-             label=r"true: $\frac{d^2}{dt^2}(\theta(\rho)\, \ddot r)$")
-    ax1.set_ylabel("force [mN]")
-    ax1.legend(fontsize=8)
-    ax2.plot(t, 1e3 * comp["u_dyn"], color="C3", lw=1.2, label=r"$u_{dyn}$ (eq. 24)")
-    ax2.set_ylabel(r"$u_{dyn}$ [mN]")
-    ax2.set_xlabel("time [s]")
-    axr = ax2.twinx()
-    axr.plot(t, comp["R"][1], color="0.6", lw=0.8)
-    axr.set_ylabel(r"$\dot\rho$ [m/s] (grey)")
-    ax2.legend(fontsize=8, loc="upper left")
-    for ax in (ax1, ax2):
-        ax.grid(True, alpha=0.3)
-    fig.tight_layout()
-    return _save(fig, path)
 
 
 # ------------------------------------------------ symbolic eq. (8b) on eq. (9) (ch. 2)
@@ -362,29 +269,6 @@ def w_domain_check(data, plant: TwoMassSpringDamper, w=None) -> dict:
             "predicted_rel": float(np.max(np.abs(predicted)) / scale)}
 
 
-def plot_w_check(chk: dict, path):
-    """Top: w and the model; bottom: the residuals relative to max |w|."""
-    import matplotlib.pyplot as plt
-
-    t, s = chk["t"], chk["scale"]
-    fig, (ax1, ax2) = plt.subplots(2, 1, sharex=True, figsize=(7.5, 5))
-    ax1.plot(t, chk["w"], color="C0", lw=2.5, alpha=0.5, label=r"$w = \iint u\, dt^2$ (simulated)")
-    ax1.plot(t, chk["model"], "--", color="k", lw=1,
-             label=r"$c_2 \int (y-y_0) + (m_1+m_2)(y-y_0) + \frac{m_1 m_2}{k(\rho)} \ddot y$")
-    ax1.set_ylabel(r"$w$ [N s$^2$]")
-    ax1.legend(fontsize=8)
-    ax2.plot(t, chk["paper"] / s, color="C3", lw=1.2, label="three-term model residual")
-    ax2.plot(t, chk["predicted"] / s, ":", color="k", lw=1.2, label="(c/k)-terms, predicted")
-    ax2.plot(t, chk["exact"] / s, color="C2", lw=1.0, label="exact relation (eq. 3 / k) residual")
-    ax2.set_ylabel("residual / max|w|")
-    ax2.set_xlabel("time [s]")
-    ax2.legend(fontsize=8)
-    for ax in (ax1, ax2):
-        ax.grid(True, alpha=0.3)
-    fig.tight_layout()
-    return _save(fig, path)
-
-
 def initial_condition_mismatch(data, plant: TwoMassSpringDamper) -> dict:
     """Residual of the model written in ``y`` instead of ``y - y0`` on a record starting at ``y0``.
 
@@ -425,29 +309,6 @@ def force_offset_drift(trajectory, plant: TwoMassSpringDamper, controller, Ts: f
             "data": data}
 
 
-def plot_offsets(ic: dict, drift: dict, path):
-    """Left: initial-condition mismatch; right: drift from a force offset."""
-    import matplotlib.pyplot as plt
-
-    fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(9, 3.4))
-    ax1.plot(ic["t"], ic["residual"], color="C3", lw=2.5, alpha=0.5, label="residual with $y$")
-    ax1.plot(ic["t"], ic["expected"], "--", color="k", lw=1,
-             label=r"$-(m_1+m_2) y_0 - c_2 y_0 t$")
-    ax1.ticklabel_format(axis="y", useOffset=False)
-    ax1.set_title(f"start at rest at y0 = {ic['y0']:.2g} m", fontsize=9)
-    ax2.plot(drift["t"], 1e3 * drift["residual"], color="C3", lw=2.5, alpha=0.5, label="residual")
-    ax2.plot(drift["t"], 1e3 * drift["expected"], "--", color="k", lw=1, label=r"$-b\, t^2/2$")
-    ax2.set_title(f"unknown force offset b = {drift['fitted_offset']:.3g} N (fitted)", fontsize=9)
-    ax1.set_ylabel(r"residual [N s$^2$]")
-    ax2.set_ylabel(r"residual [$10^{-3}$ N s$^2$]")
-    for ax in (ax1, ax2):
-        ax.set_xlabel("time [s]")
-        ax.grid(True, alpha=0.3)
-        ax.legend(fontsize=8)
-    fig.tight_layout()
-    return _save(fig, path)
-
-
 def example6_parameters(plant: TwoMassSpringDamper) -> list:
     """The four parameters of eq. (9) as :class:`ParameterFunction` objects (exact rho-derivatives).
 
@@ -466,12 +327,13 @@ def example6_parameters(plant: TwoMassSpringDamper) -> list:
             over_k(plant.c * m12 + plant.c2 * plant.m1), over_k(plant.m1 * plant.m2)]
 
 
-def plot_plant_schematic(path):
-    """Sketch of the two-mass-spring-damper of Fig. 2 (force u on mass 1, y of mass 2)."""
-    import matplotlib.pyplot as plt
+def draw_plant_schematic(ax):
+    """Draw the two-mass-spring-damper of the paper's Fig. 2 into ``ax`` and return ``ax``.
+
+    Pure drawing (boxes, a spring, dampers, arrows); it computes nothing and writes no file.
+    """
     from matplotlib.patches import FancyArrowPatch, Rectangle
 
-    fig, ax = plt.subplots(figsize=(7, 2.6))
     ax.set_xlim(-0.6, 9.2)
     ax.set_ylim(-0.9, 2.6)
     ax.set_aspect("equal")
@@ -511,4 +373,4 @@ def plot_plant_schematic(path):
     ax.plot([5.3, 5.3], [1.7, 2.2], color="k", lw=0.8)
     ax.add_patch(FancyArrowPatch((5.3, 2.2), (6.2, 2.2), arrowstyle="-|>", mutation_scale=10, lw=1))
     ax.text(6.35, 2.2, "$y$", va="center", fontsize=12)
-    return _save(fig, path)
+    return ax
