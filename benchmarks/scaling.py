@@ -112,15 +112,15 @@ def reference(t, duration: float = DURATION, seed: int = SEED) -> np.ndarray:
 
 def exact_force(R, plant=None):
     """Force ``u = d2/dt2 w`` that makes the ``c = 0`` plant follow ``y = R[0]`` exactly from rest."""
-    from lpvff.feedforward import ParameterFunction, PolynomialFeedforward, Term
+    from lpvff.feedforward import polynomial_model
+    from lpvff.functions import Analytic, constant
     from lpvff.plant import TwoMassSpringDamper
 
     p = plant or TwoMassSpringDamper()
-    snap = ParameterFunction(lambda rho, d: p.theta_snap(rho, d))
-    jerk = ParameterFunction(lambda rho, d: p.c2 / p.m2 * p.theta_snap(rho, d))   # c2 m1 / k
-    terms = [Term(ParameterFunction.constant(p.c2), -1), Term(ParameterFunction.constant(p.m1 + p.m2), 0),
-             Term(jerk, 1), Term(snap, 2)]
-    return PolynomialFeedforward(terms, dynamic=True).force(R, R[:3])
+    snap = Analytic(lambda rho, d: p.theta_snap(rho, d))
+    jerk = Analytic(lambda rho, d: p.c2 / p.m2 * p.theta_snap(rho, d))   # c2 m1 / k
+    model = polynomial_model([constant(p.c2), constant(p.m1 + p.m2), jerk, snap], orders=(-1, 0, 1, 2))
+    return model.for_simulation("dynamic").force(R, R[:3])
 
 
 def make_record(n: int, duration: float = DURATION, noise: float = FORCE_NOISE, seed: int = SEED) -> dict:

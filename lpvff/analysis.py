@@ -34,7 +34,8 @@ import numpy as np
 
 from . import signals
 from .errors import LpvffError
-from .feedforward import ParameterFunction, PolynomialFeedforward, Term, true_feedforwards
+from .feedforward import plant_model, true_feedforwards
+from .functions import Analytic, constant
 from .plant import TwoMassSpringDamper
 
 HZ = 2 * np.pi
@@ -134,7 +135,7 @@ def jerk_coefficients(plant: TwoMassSpringDamper, rhos) -> dict:
 def snap_force_comparison(plant: TwoMassSpringDamper, trajectory, Ts: float, fd_step: float = 1e-4) -> dict:
     """``theta(rho) r''''`` vs ``d2/dt2 (theta(rho) r'')`` with ``rho = r`` on ``trajectory``.
 
-    ``true`` is the package's dynamic snap force (:class:`PolynomialFeedforward`), ``u_dyn``
+    ``true`` is the package's dynamic snap force (:class:`lpvff.model.FeedforwardModel`), ``u_dyn``
     its eq.-(24) part.  As an independent check, ``fd_error`` is the largest difference
     between ``true`` and a central finite difference (step ``fd_step``) of
     ``theta(r(t)) r''(t)``, evaluated half a sample off the grid so that no stencil
@@ -142,8 +143,10 @@ def snap_force_comparison(plant: TwoMassSpringDamper, trajectory, Ts: float, fd_
     """
     if not (Ts > 0 and 0 < fd_step < Ts / 2):
         raise LpvffError("need Ts > 0 and 0 < fd_step < Ts/2")
-    snap = ParameterFunction(lambda rho, d: plant.theta_snap(rho, d))
-    dyn = PolynomialFeedforward([Term(snap, 2)], dynamic=True)
+    truth = plant_model(plant)
+    snap_only = type(truth)(type(truth.spec)((truth.spec.term("snap"),)), {"snap": truth.parameters["snap"]},
+                            truth.rho_range)
+    dyn = snap_only.for_simulation("dynamic")
     t, R = trajectory.sample(Ts)
     static = plant.theta_snap(R[0]) * R[4]
     true = dyn.force(R, R[:3])
@@ -310,7 +313,7 @@ def force_offset_drift(trajectory, plant: TwoMassSpringDamper, controller, Ts: f
 
 
 def example6_parameters(plant: TwoMassSpringDamper) -> list:
-    """The four parameters of eq. (9) as :class:`ParameterFunction` objects (exact rho-derivatives).
+    """The four parameters of eq. (9) as :class:`lpvff.functions.ParameterFunction` objects (exact rho-derivatives).
 
     ``theta_1 = c2``, ``theta_2 = m1 + m2 + c c2 / k``, ``theta_3 = (c (m1+m2) + c2 m1) / k``,
     ``theta_4 = m1 m2 / k``; every ``1/k(rho) = rho (L - rho) / (E A)`` is a quadratic in rho.
@@ -318,12 +321,12 @@ def example6_parameters(plant: TwoMassSpringDamper) -> list:
     g = 1.0 / (plant.m1 * plant.m2)               # 1/k = g * theta_snap
 
     def over_k(scale):
-        return ParameterFunction(lambda rho, d: scale * g * plant.theta_snap(rho, d))
+        return Analytic(lambda rho, d: scale * g * plant.theta_snap(rho, d))
 
     m12 = plant.m1 + plant.m2
-    theta2 = ParameterFunction(lambda rho, d: (m12 if d == 0 else 0.0)
-                               + plant.c * plant.c2 * g * plant.theta_snap(rho, d))
-    return [ParameterFunction.constant(plant.c2), theta2,
+    theta2 = Analytic(lambda rho, d: (m12 if d == 0 else 0.0)
+                      + plant.c * plant.c2 * g * plant.theta_snap(rho, d))
+    return [constant(plant.c2), theta2,
             over_k(plant.c * m12 + plant.c2 * plant.m1), over_k(plant.m1 * plant.m2)]
 
 

@@ -8,8 +8,12 @@ Every feedforward here is a :class:`lpvff.model.FeedforwardModel` applied three 
 """
 from __future__ import annotations
 
-from .functions import Analytic, constant
-from .model import FeedforwardModel, ModelSpec
+from .functions import Analytic, ParameterFunction, constant
+from .model import FeedforwardModel, ModelSpec, Term
+
+ORDER_NAMES = {-1: "velocity", 0: "acceleration", 1: "jerk", 2: "snap"}
+"""Name of each w-domain term by the force-domain derivative it produces (order + 2)."""
+ORDER_REGRESSORS = {-1: "integral", 0: "position", 1: "velocity", 2: "acceleration"}
 
 NAMES = {"lti": "LTI", "static_lpv": "static LPV", "dynamic_lpv": "dynamic LPV"}
 
@@ -33,3 +37,16 @@ def plant_model(plant, rho_range=(0.2, 0.8)) -> FeedforwardModel:
 def true_feedforwards(plant, rho_bar=0.5) -> dict:
     """The three feedforwards with the plant's true parameters."""
     return section52(plant_model(plant), rho_bar)
+
+
+def polynomial_model(parameters, orders=(-1, 0, 1, 2), rho_range=(0.2, 0.8)) -> FeedforwardModel:
+    """``w_ff = sum_i theta_i(rho) d^{n_i} r / dt^{n_i}`` (paper eq. 8a) from parameter functions and orders
+    (-1 is the integral of r), named after the force-domain derivative each term produces."""
+    terms, params = [], {}
+    for pf, n in zip(parameters, orders):
+        if not isinstance(pf, ParameterFunction):
+            pf = constant(float(pf))
+        name = ORDER_NAMES[n]
+        terms.append(Term(name, ORDER_REGRESSORS[n], "constant" if pf.is_constant else "se"))
+        params[name] = pf
+    return FeedforwardModel(ModelSpec(tuple(terms)), params, tuple(rho_range))

@@ -68,13 +68,14 @@ def paper_regressors(t, y, cutoff: float | None = None) -> dict:
     return model_regressors(ModelSpec.paper(), t, y, smooth=signals.lowpass(t, y, cutoff))
 
 
-def default_kernels(spec: ModelSpec, rho) -> dict:
+def default_kernels(rho, spec: ModelSpec | None = None) -> dict:
     """Prior of every parameter, in the estimator's normalised units (see :class:`KernelEstimator`).
 
     Constant terms get an all-ones kernel with a wide variance range; SE terms a squared
     exponential in rho whose length scale may range from 1/50 to 20 times the data's rho span
     (one length scale per scheduling dimension).
     """
+    spec = spec or ModelSpec.paper()
     rho = np.asarray(rho, dtype=float)
     span = np.ptp(rho, axis=0)
     out = {}
@@ -401,7 +402,7 @@ def _fit_raw(spec, t, y, rho, w, parts, cutoff, sig, solver, kernels, n_restarts
 
 def _fit(spec, rho, reg, w, proc, rho_range, solver, kernels, n_restarts, random_state, integrate, noisy,
          operator=None, fitted_rho=None):
-    ks = dict(kernels) if kernels else default_kernels(spec, rho)
+    ks = dict(kernels) if kernels else default_kernels(rho, spec)
     for c in reg:
         if c.startswith(NUISANCE) and c not in ks:
             ks[c] = ConstantKernel(1e-6, (1e-16, 1e6))

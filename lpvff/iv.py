@@ -112,7 +112,7 @@ def identify_iv(t, u, y, rho, r, *, n_filters: int = 3, filter_hz: float = 3.0, 
     reg = paper_regressors(t, y)
     reg[NUISANCE] = np.ones(t.size)
     spec = ModelSpec.paper()
-    kernels = dict(kernels or {**default_kernels(spec, rho), NUISANCE: ConstantKernel(1e-6, (1e-16, 1e6))})
+    kernels = dict(kernels or {**default_kernels(rho, spec), NUISANCE: ConstantKernel(1e-6, (1e-16, 1e6))})
     basis = HilbertBasis.for_data(rho, float(np.ptp(rho)) / 2, accuracy=2.0)
     Z = instrument_matrix(t, rho, reference_instruments(t, r, n_filters, filter_hz), basis)
     U, s, _ = linalg.svd(Z, full_matrices=False, check_finite=False)

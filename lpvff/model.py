@@ -503,8 +503,11 @@ class FeedforwardModel:
         out["u_ff"] = total
         return out
 
-    def for_simulation(self, variant: str = "dynamic", rho_bar=None, name: str = "") -> "SampledFeedforward":
-        return SampledFeedforward(self, variant, rho_bar, name or variant)
+    def for_simulation(self, variant: str = "dynamic", rho_bar=None, name: str = "",
+                       origin: float | None = None) -> "SampledFeedforward":
+        """``force(R, P)`` at any instants (the simulator's interface); ``origin`` is where a rho-dependent
+        ``position`` term measures the reference from."""
+        return SampledFeedforward(self, variant, rho_bar, name or variant, origin)
 
     # ---------------------------------------------------------------- files
     def to_dict(self) -> dict:
@@ -620,6 +623,7 @@ class SampledFeedforward:
     variant: str = "dynamic"
     rho_bar: object = None
     name: str = ""
+    origin: float | None = None    # where 'position' is measured from (None: refuse a rho-dependent one)
 
     def __post_init__(self):
         if self.model.spec.delay:
@@ -628,7 +632,8 @@ class SampledFeedforward:
             raise LpvffError(f"variant must be one of {VARIANTS}, got {self.variant!r}")
         for term in self.model.spec.terms:
             varying = not all(self.model.parameters[c].is_constant for c in term.columns)
-            if varying and self.variant == "dynamic" and (term.order is None or term.order < 1):
+            if varying and self.variant == "dynamic" and (term.order is None or term.order < 1) \
+                    and not (term.order == 0 and self.origin is not None):
                 raise LpvffError(f"term '{term.name}': a rho-dependent parameter on '{term.regressor}' needs "
                                  "the reference's integral or start; apply the model to a sampled reference")
 
@@ -654,8 +659,14 @@ class SampledFeedforward:
                     continue
                 th = pf.time_derivatives(rho, drho, ddrho)
                 for j in range(n + 1):
-                    u = u + comb(n, j) * th[j] * R[m + n - j]
+                    k_ = m + n - j
+                    u = u + comb(n, j) * th[j] * (R[0] - self.origin if k_ == 0 else R[k_])
         return u
+
+    def dynamic_part(self, R, P) -> np.ndarray:
+        """``u_dyn`` (eq. 24): what the chain and product rules add to the static feedforward."""
+        static = SampledFeedforward(self.model, "static", self.rho_bar, self.name, self.origin)
+        return self.force(R, P) - static.force(R, P)
 
 
 def load_model(path) -> FeedforwardModel:

@@ -6,7 +6,8 @@ import sympy as sp
 from lpvff import analysis as A
 from lpvff.benchmark import BenchmarkSettings
 from lpvff.errors import LpvffError
-from lpvff.feedforward import ParameterFunction, PolynomialFeedforward, Term
+from lpvff.feedforward import polynomial_model
+from lpvff.functions import Analytic, constant
 from lpvff.plant import TwoMassSpringDamper
 from lpvff.simulation import simulate
 
@@ -90,12 +91,13 @@ def test_symbolic_chain_rule_equals_package_feedforward():
     rng = np.random.default_rng(1)
     R = rng.normal(size=(5, 8))
     Pm = np.vstack([rng.uniform(0.2, 0.8, 8), rng.normal(size=(2, 8))])
-    thetas = [ParameterFunction.constant(0.3),
-              ParameterFunction(lambda r, d: [r**2, 2 * r, 2 + 0 * r][d]),
-              ParameterFunction(lambda r, d: [np.sin(r), np.cos(r), -np.sin(r)][d]),
-              ParameterFunction(lambda r, d: P.theta_snap(r, d))]
+    thetas = [constant(0.3),
+              Analytic(lambda r, d: [r**2, 2 * r, 2 + 0 * r][d]),
+              Analytic(lambda r, d: [np.sin(r), np.cos(r), -np.sin(r)][d]),
+              Analytic(lambda r, d: P.theta_snap(r, d))]
     u_sym = A.symbolic_force_numeric(thetas, R, Pm)
-    ff = PolynomialFeedforward([Term(th, n) for th, n in zip(thetas, (-1, 0, 1, 2))])
+    # the symbolic derivation measures the position term from zero (absolute r)
+    ff = polynomial_model(thetas).for_simulation("dynamic", origin=0.0)
     assert np.allclose(u_sym, ff.force(R, Pm), rtol=1e-13, atol=1e-13)
 
 
@@ -114,7 +116,7 @@ def test_symbolic_force_is_linear_in_theta_and_has_eq24_terms():
 
 def test_symbolic_force_rejects_bad_input():
     with pytest.raises(LpvffError):
-        A.symbolic_force_numeric([ParameterFunction.constant(1.0)] * 3, np.zeros((5, 2)), np.ones((3, 2)))
+        A.symbolic_force_numeric([constant(1.0)] * 3, np.zeros((5, 2)), np.ones((3, 2)))
 
 
 def test_simulated_w_satisfies_w_domain_relation(record):

@@ -17,6 +17,7 @@ import types
 import numpy as np
 import pytest
 
+from lpvff import cli
 from lpvff.cli import main, to_jsonable
 from lpvff.dataio import Record, save_record
 from lpvff.errors import LpvffError, SolverError
@@ -39,12 +40,10 @@ def data_file(tmp_path):
     return path
 
 
-def install(monkeypatch, modname, **attrs):
-    mod = types.ModuleType(modname)
+def install(monkeypatch, **attrs):
+    """Replace the numerical functions the command line calls (names in lpvff.cli) by fakes."""
     for k, v in attrs.items():
-        setattr(mod, k, v)
-    monkeypatch.setitem(sys.modules, modname, mod)
-    return mod
+        monkeypatch.setattr(cli, k, v)
 
 
 def one_error_line(err, command):
@@ -67,7 +66,11 @@ BENCH = {
 }
 
 
-def fake_identify_result(record, solver):
+def fake_identify_result(record, spec=None, solver="scalable"):
+    return None, _fake_json(record, solver)
+
+
+def _fake_json(record, solver):
     grid = np.linspace(record.rho.min(), record.rho.max(), 60)
     return {
         "rho": grid,
@@ -126,7 +129,7 @@ def fake_diagnose(monkeypatch):
         return result
 
     calls_options = {}
-    install(monkeypatch, "lpvff.diagnosis", diagnose=diagnose)
+    install(monkeypatch, diagnose=diagnose)
     diagnose.calls = calls
     diagnose.options = calls_options
     return diagnose
@@ -164,7 +167,7 @@ def test_usage_errors_exit_2_one_line(argv, capsys):
 
 
 def test_benchmark_prints_table_and_writes_json(monkeypatch, tmp_path, capsys):
-    install(monkeypatch, "lpvff.benchmark", run_benchmark=lambda: BENCH)
+    install(monkeypatch, run_benchmark=lambda: BENCH)
     out_json = tmp_path / "bench.json"
     assert main(["benchmark", "--json", str(out_json)]) == 0
     out = capsys.readouterr().out
@@ -180,7 +183,7 @@ def test_benchmark_prints_table_and_writes_json(monkeypatch, tmp_path, capsys):
 
 
 def test_benchmark_without_json_writes_nothing(monkeypatch, tmp_path, capsys):
-    install(monkeypatch, "lpvff.benchmark", run_benchmark=lambda: BENCH)
+    install(monkeypatch, run_benchmark=lambda: BENCH)
     monkeypatch.chdir(tmp_path)
     assert main(["benchmark"]) == 0
     assert listing(tmp_path) == []
@@ -188,7 +191,7 @@ def test_benchmark_without_json_writes_nothing(monkeypatch, tmp_path, capsys):
 
 def test_benchmark_nan_refused(monkeypatch, tmp_path, capsys):
     bad = dict(BENCH, rms={"lti": float("nan"), "static_lpv": 1.0, "dynamic_lpv": 1.0})
-    install(monkeypatch, "lpvff.benchmark", run_benchmark=lambda: bad)
+    install(monkeypatch, run_benchmark=lambda: bad)
     out_json = tmp_path / "bench.json"
     assert main(["benchmark", "--json", str(out_json)]) == 2
     line = one_error_line(capsys.readouterr().err, "benchmark")
@@ -198,7 +201,7 @@ def test_benchmark_nan_refused(monkeypatch, tmp_path, capsys):
 
 def test_benchmark_missing_output_directory_checked_first(monkeypatch, tmp_path, capsys):
     called = []
-    install(monkeypatch, "lpvff.benchmark", run_benchmark=lambda: called.append(1) or BENCH)
+    install(monkeypatch, run_benchmark=lambda: called.append(1) or BENCH)
     assert main(["benchmark", "--json", str(tmp_path / "nodir" / "b.json")]) == 2
     line = one_error_line(capsys.readouterr().err, "benchmark")
     assert "does not exist" in line
@@ -211,11 +214,11 @@ def test_benchmark_missing_output_directory_checked_first(monkeypatch, tmp_path,
 def test_identify_passes_record_and_solver(monkeypatch, data_file, tmp_path, capsys):
     seen = {}
 
-    def identify_record(record, solver="scalable"):
+    def identify_record(record, spec=None, solver="scalable"):
         seen["record"], seen["solver"] = record, solver
-        return fake_identify_result(record, solver)
+        return fake_identify_result(record, spec, solver)
 
-    install(monkeypatch, "lpvff.identification", identify_record=identify_record)
+    install(monkeypatch, identify_record=identify_record)
     out_json = tmp_path / "model.json"
     assert main(["identify", str(data_file), "--solver", "exact", "--json", str(out_json)]) == 0
     assert isinstance(seen["record"], Record) and seen["record"].n == 300
@@ -233,11 +236,11 @@ def test_identify_passes_record_and_solver(monkeypatch, data_file, tmp_path, cap
 def test_identify_default_solver_is_scalable(monkeypatch, data_file, capsys):
     seen = {}
 
-    def identify_record(record, solver="scalable"):
+    def identify_record(record, spec=None, solver="scalable"):
         seen["solver"] = solver
-        return fake_identify_result(record, solver)
+        return fake_identify_result(record, spec, solver)
 
-    install(monkeypatch, "lpvff.identification", identify_record=identify_record)
+    install(monkeypatch, identify_record=identify_record)
     assert main(["identify", str(data_file)]) == 0
     assert seen["solver"] == "scalable"
 
@@ -246,10 +249,10 @@ def test_identify_default_solver_is_scalable(monkeypatch, data_file, capsys):
                                  ValueError("matrix is not positive definite"),
                                  np.linalg.LinAlgError("Singular matrix")])
 def test_identify_numerical_error_is_one_line_and_writes_nothing(monkeypatch, data_file, tmp_path, capsys, exc):
-    def identify_record(record, solver="scalable"):
+    def identify_record(record, spec=None, solver="scalable"):
         raise exc
 
-    install(monkeypatch, "lpvff.identification", identify_record=identify_record)
+    install(monkeypatch, identify_record=identify_record)
     out_json = tmp_path / "model.json"
     assert main(["identify", str(data_file), "--json", str(out_json)]) == 2
     line = one_error_line(capsys.readouterr().err, "identify")
@@ -259,12 +262,12 @@ def test_identify_numerical_error_is_one_line_and_writes_nothing(monkeypatch, da
 
 
 def test_identify_failure_keeps_existing_output(monkeypatch, data_file, tmp_path, capsys):
-    def identify_record(record, solver="scalable"):
-        res = fake_identify_result(record, solver)
+    def identify_record(record, spec=None, solver="scalable"):
+        res = _fake_json(record, solver)
         res["theta"]["snap"][3] = np.inf
-        return res
+        return None, res
 
-    install(monkeypatch, "lpvff.identification", identify_record=identify_record)
+    install(monkeypatch, identify_record=identify_record)
     out_json = tmp_path / "model.json"
     out_json.write_text("old")
     assert main(["identify", str(data_file), "--json", str(out_json)]) == 2
@@ -280,14 +283,14 @@ def test_identify_refuses_constant_rho(monkeypatch, tmp_path, capsys):
     path = tmp_path / "flat.npz"
     save_record(path, cols)
     called = []
-    install(monkeypatch, "lpvff.identification", identify_record=lambda *a, **k: called.append(1))
+    install(monkeypatch, identify_record=lambda *a, **k: called.append(1))
     assert main(["identify", str(path)]) == 2
     assert "'rho'" in one_error_line(capsys.readouterr().err, "identify")
     assert called == []
 
 
 def test_identify_refuses_to_overwrite_input(monkeypatch, data_file, capsys):
-    install(monkeypatch, "lpvff.identification", identify_record=fake_identify_result)
+    install(monkeypatch, identify_record=fake_identify_result)
     before = data_file.read_text()
     assert main(["identify", str(data_file), "--json", str(data_file)]) == 2
     one_error_line(capsys.readouterr().err, "identify")

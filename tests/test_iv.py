@@ -3,7 +3,8 @@ import numpy as np
 import pytest
 from threadpoolctl import threadpool_limits
 
-from lpvff import iv, noise, signals
+from lpvff import iv, signals
+from lpvff import noise_study as ns
 from lpvff.errors import DataError
 from lpvff.identification import identify
 from lpvff.plant import TwoMassSpringDamper
@@ -40,7 +41,7 @@ def test_whitening_makes_the_equation_error_white():
 
 def test_instruments_do_not_see_the_noise():
     """Built from the reference only: two noise realisations give the same instrument matrix."""
-    d = noise.simulate_noisy(1e-6, 2, seed=5)
+    d = ns.simulate_noisy(1e-6, 2, seed=5)
     basis = iv.HilbertBasis.for_data(d.rho, 0.3)
     Z = iv.instrument_matrix(d.t, d.rho, iv.reference_instruments(d.t, d.r), basis)
     assert Z.shape[0] == d.t.size and Z.shape[1] > 3 * basis.M
@@ -49,20 +50,20 @@ def test_instruments_do_not_see_the_noise():
 
 def test_iv_removes_the_errors_in_variables_bias_on_raw_data():
     """At 1e-6 m the raw-regressor estimate collapses; IV on the same raw records does not."""
-    d = noise.simulate_noisy(1e-6, 2, seed=11)
+    d = ns.simulate_noisy(1e-6, 2, seed=11)
     for k in range(2):
         naive = identify(d.t, d.u[k], d.y[k], d.rho, method="raw", n_restarts=0)
         assert np.max(np.abs(naive.theta("snap", RHO) / THETA3 - 1)) > 0.3
         m = iv.identify_iv(d.t, d.u[k], d.y[k], d.rho, d.r)
         assert np.max(np.abs(m.theta("snap", RHO) / THETA3 - 1)) < 0.10
         assert abs(m.theta_acceleration / (PLANT.m1 + PLANT.m2) - 1) < 0.01
-        assert m.n_instruments > 2 * m.estimator.P_
+        assert m.processing.equations > 2 * m.estimator.P_
 
 
 def test_iv_band_on_the_identification_experiment():
     """With whitened equations the band is honest (coverage about 95 %); unweighted, the estimate is worse."""
     R = 12
-    d = noise.simulate_noisy(1e-6, R, seed=2025, settings=noise.IdentificationExperiment())
+    d = ns.simulate_noisy(1e-6, R, seed=2025, settings=ns.IdentificationExperiment())
     cover = {}
     for weighting in ("gls", "none"):
         mus, sds = [], []

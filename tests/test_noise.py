@@ -1,11 +1,18 @@
 """Identification from noisy closed-loop data (lpvff.noise, paper Remarks 7-8)."""
+import json
+import subprocess
+import sys
+
 import numpy as np
 import pytest
 from threadpoolctl import threadpool_limits
 
-from lpvff import noise, signals
+from lpvff import noise_study as ns
+from lpvff import signals
 from lpvff.errors import DataError
-from lpvff.identification import identify
+from lpvff.identification import identify, paper_regressors
+from lpvff.estimator import integrate_length_scale
+from lpvff.kernels import SquaredExponential
 from lpvff.plant import TwoMassSpringDamper
 
 PLANT = TwoMassSpringDamper()
@@ -26,7 +33,7 @@ def test_noise_std_from_fourth_differences():
     t = 2e-3 * np.arange(20000)
     y = 0.3 * np.sin(2 * np.pi * 0.5 * t) + 0.01 * t**2
     for sigma in (1e-8, 1e-6):
-        est = noise.noise_std(y + sigma * rng.standard_normal(t.size))
+        est = signals.noise_std(y + sigma * rng.standard_normal(t.size))
         assert est == pytest.approx(sigma, rel=0.05)
 
 
@@ -37,7 +44,9 @@ def test_lowpass_commutes_with_the_model():
     dev = y - y[0]
     a, b, c = 1e-4, 1.5, 5e-5
     w = a * signals.integral(t, dev) + b * dev + c * signals.second_derivative(t, dev)
-    wf, reg = noise.lowpass_regressors(t, y, w, cutoff=10.0)
+    # the identifier's recipe: the same zero-phase low-pass on w and on y, regressors of the filtered y
+    wf = signals.lowpass(t, w, 10.0)
+    reg = paper_regressors(t, signals.lowpass(t, y - y[0], 10.0) + y[0])
     model = a * reg["velocity"] + b * reg["acceleration"] + c * reg["snap"]
     snap_size = np.max(np.abs(c * reg["snap"]))
     # exact up to the filter's edge transient on the ramp int(y) (last 0.5 s left out)
@@ -47,25 +56,25 @@ def test_lowpass_commutes_with_the_model():
 def test_cutoff_falls_with_noise_level():
     fcs = []
     for k, sigma in enumerate((1e-8, 1e-7, 1e-6)):
-        d = noise.simulate_noisy(sigma, 1, seed=k)
-        fcs.append(noise.choose_cutoff(d.t, d.y[0]))
+        d = ns.simulate_noisy(sigma, 1, seed=k)
+        fcs.append(signals.choose_cutoff(d.t, d.y[0]))
         # and the noise level is read off the record itself
-        assert noise.noise_std(d.y[0]) == pytest.approx(sigma, rel=0.15)
+        assert signals.noise_std(d.y[0]) == pytest.approx(sigma, rel=0.15)
     assert fcs[0] > fcs[1] > fcs[2]
 
 
 def test_averaging_periods_divides_noise_by_sqrt_R():
-    d = noise.simulate_noisy(1e-6, 16, seed=5)
-    y = noise.average_periods(d.y)
-    assert noise.noise_std(y) == pytest.approx(1e-6 / 4, rel=0.15)
+    d = ns.simulate_noisy(1e-6, 16, seed=5)
+    y = ns.average_periods(d.y)
+    assert signals.noise_std(y) == pytest.approx(1e-6 / 4, rel=0.15)
 
 
 def test_naive_fails_lowpass_recovers_at_1e_6():
-    d = noise.simulate_noisy(1e-6, 2, seed=11)
+    d = ns.simulate_noisy(1e-6, 2, seed=11)
     for r in range(2):
         naive = identify(d.t, d.u[r], d.y[r], d.rho, method="raw", n_restarts=0)
         assert np.max(np.abs(naive.theta("snap", RHO) / THETA3 - 1)) > 0.3
-        m = noise.identify_lowpass(d.t, d.u[r], d.y[r], d.rho, n_restarts=0)
+        m = identify(d.t, d.u[r], d.y[r], d.rho, n_restarts=0)
         assert np.max(np.abs(m.theta("snap", RHO) / THETA3 - 1)) < 0.10
         assert abs(m.theta_acceleration / (PLANT.m1 + PLANT.m2) - 1) < 0.01
 
@@ -73,12 +82,12 @@ def test_naive_fails_lowpass_recovers_at_1e_6():
 def _fits(d, realisations, **kw):
     mus, sds, acc, pb = [], [], [], []
     for r in range(realisations):
-        m = noise.identify_lowpass(d.t, d.u[r], d.y[r], d.rho, n_restarts=0, **kw)
+        m = identify(d.t, d.u[r], d.y[r], d.rho, n_restarts=0, **kw)
         mu, sd = m.theta("snap", RHO, return_std=True)
         mus.append(mu)
         sds.append(sd)
         acc.append(m.theta_acceleration)
-        pb.append(noise.prior_bias(m, RHO, PLANT))
+        pb.append(ns.prior_bias(m, RHO, PLANT))
     return np.array(mus), np.array(sds), np.array(acc), np.array(pb)
 
 
@@ -87,8 +96,8 @@ def _fits(d, realisations, **kw):
     ("single move", 1e-7, 30, 77), ("single move", 1e-6, 30, 77)])
 def test_coverage_of_the_95_percent_band(experiment, sigma, R, seed):
     """The truth lies inside the reported 95 % band about 95 % of the time, on both experiments."""
-    settings = noise.IdentificationExperiment() if experiment == "identification" else None
-    d = noise.simulate_noisy(sigma, R, seed=seed, settings=settings)
+    settings = ns.IdentificationExperiment() if experiment == "identification" else None
+    d = ns.simulate_noisy(sigma, R, seed=seed, settings=settings)
     mus, sds, acc, _ = _fits(d, R)
     inside = np.abs(mus - THETA3) <= 1.96 * sds
     # measured with these realisations: identification 0.98 and 0.97 (band/RMSE 1.13, 1.12),
@@ -102,7 +111,7 @@ def test_coverage_of_the_95_percent_band(experiment, sigma, R, seed):
     if experiment == "single move":
         # with the length scale plugged in instead of integrated out the band is overconfident
         # (measured 0.78 and 0.74 on these records)
-        plug = np.array([noise.identify_lowpass(d.t, d.u[r], d.y[r], d.rho, n_restarts=0, integrate=False)
+        plug = np.array([identify(d.t, d.u[r], d.y[r], d.rho, n_restarts=0, integrate=False)
                          .theta("snap", RHO, return_std=True) for r in range(R)])
         plug_inside = np.abs(plug[:, 0] - THETA3) <= 1.96 * plug[:, 1]
         assert plug_inside.mean() < inside.mean() - 0.05
@@ -116,7 +125,7 @@ def test_single_move_bias_is_the_priors():
     is of the size of the band.  That is why the coverage there is below 95 % (chapter 6).
     """
     R = 20
-    d = noise.simulate_noisy(1e-6, R, seed=2024)
+    d = ns.simulate_noisy(1e-6, R, seed=2024)
     mus, sds, _, pb = _fits(d, R)
     bias = (mus / THETA3 - 1).mean(axis=0)
     prior = pb.mean(axis=0)
@@ -131,10 +140,10 @@ def test_edge_trimming_removes_the_filters_model_error():
     own model error (about 1e-8, the terms eq. 23a omits) once the filter's edge transients are
     dropped; keeping them (``edge=0``) adds a systematic error several times larger.
     """
-    d = noise.simulate_noisy(1e-7, 1, seed=3, settings=noise.IdentificationExperiment())
+    d = ns.simulate_noisy(1e-7, 1, seed=3, settings=ns.IdentificationExperiment())
     sd = {}
     for edge in (0.0, 1.0):
-        m = noise.identify_lowpass(d.t, d.u[0], d.y_true[0], d.rho, cutoff=10.0, edge=edge, n_restarts=0)
+        m = identify(d.t, d.u[0], d.y_true[0], d.rho, cutoff=10.0, edge=edge, n_restarts=0)
         sd[edge] = np.sqrt(m.estimator.hyperparameters()["noise_variance"])
     assert sd[1.0] < 2e-8
     assert sd[0.0] > 2 * sd[1.0]          # measured: 4.7e-8 against 1.5e-8
@@ -142,8 +151,8 @@ def test_edge_trimming_removes_the_filters_model_error():
 
 def test_predict_for_is_the_fitted_smoother():
     """The posterior mean is linear in w: applied to the fitted w it gives the fit itself."""
-    d = noise.simulate_noisy(1e-7, 1, seed=3)
-    m = noise.identify_lowpass(d.t, d.u[0], d.y[0], d.rho, n_restarts=0)
+    d = ns.simulate_noisy(1e-7, 1, seed=3)
+    m = identify(d.t, d.u[0], d.y[0], d.rho, n_restarts=0)
     est = m.estimator
     np.testing.assert_allclose(est.predict_for(m.w, "snap", RHO), est.predict("snap", RHO), rtol=1e-6)
     np.testing.assert_allclose(est.predict_for(2 * m.w, "snap", RHO), 2 * est.predict("snap", RHO), rtol=1e-6)
@@ -155,11 +164,8 @@ def test_predict_for_is_the_fitted_smoother():
 
 def test_length_scale_mixture():
     """Integrating the length scale out: a proper mixture, wider than its components where they disagree."""
-    from lpvff.estimator import integrate_length_scale
-    from lpvff.kernels import SquaredExponential
-
-    d = noise.simulate_noisy(1e-6, 1, seed=3)
-    m = noise.identify_lowpass(d.t, d.u[0], d.y[0], d.rho, n_restarts=0)
+    d = ns.simulate_noisy(1e-6, 1, seed=3)
+    m = identify(d.t, d.u[0], d.y[0], d.rho, n_restarts=0)
     mix = m.mixture
     assert mix.weights.sum() == pytest.approx(1.0) and np.all(mix.weights >= 0)
     lo, hi = m.estimator.kernels["snap"].length_scale_bounds
@@ -176,40 +182,36 @@ def test_length_scale_mixture():
     ks = {b.name: b.kernel for b in m.estimator.blocks}
     ell = ks["snap"].length_scale
     ks["snap"] = SquaredExponential(ks["snap"].variance, ell, ks["snap"].variance_bounds, (ell, ell))
-    fixed = noise.identify_lowpass(d.t, d.u[0], d.y[0], d.rho, n_restarts=0, kernels=ks)
+    fixed = identify(d.t, d.u[0], d.y[0], d.rho, n_restarts=0, kernels=ks)
     np.testing.assert_allclose(fixed.theta("snap", RHO), fixed.estimator.predict("snap", RHO), rtol=1e-6)
     with pytest.raises(ValueError, match="squared-exponential"):
-        integrate_length_scale(m.estimator, m.estimator.rho_, m.regressors, m.w, "acceleration")
+        integrate_length_scale(m.estimator, m.rho, m.regressors, m.w, "acceleration")
 
 
 def test_bad_input():
     t = np.arange(100) * 1e-3
     with pytest.raises(DataError):
-        noise.identify_lowpass(t, np.zeros(100), np.zeros(99), np.ones(100))
+        identify(t, np.zeros(100), np.zeros(99), np.ones(100))
     with pytest.raises(DataError):
-        noise.identify_lowpass(t, np.zeros(100), np.zeros(100), np.ones(100), cutoff=900.0)
+        identify(t, np.zeros(100), np.zeros(100), np.ones(100), cutoff=900.0)
     with pytest.raises(DataError):
-        noise.average_periods(np.zeros(10))
+        ns.average_periods(np.zeros(10))
     with pytest.raises(DataError):
-        noise.noise_std(np.zeros(5))
+        signals.noise_std(np.zeros(5))
 
 
 def test_identify_default_is_the_robust_method():
     """The package's default (what `python -m lpvff identify` runs) meets the 1e-7 m target."""
-    d = noise.simulate_noisy(1e-7, 1, seed=21)
+    d = ns.simulate_noisy(1e-7, 1, seed=21)
     m = identify(d.t, d.u[0], d.y[0], d.rho, n_restarts=0)
     assert np.max(np.abs(m.theta("snap", RHO) / THETA3 - 1)) < 0.03
     assert abs(m.theta_acceleration / (PLANT.m1 + PLANT.m2) - 1) < 0.01
 
 
-@pytest.mark.parametrize("experiment, weak", [(None, True), (noise.IdentificationExperiment(), False)])
+@pytest.mark.parametrize("experiment, weak", [(None, True), (ns.IdentificationExperiment(), False)])
 def test_identify_reports_band_and_where_the_prior_carries_theta_snap(tmp_path, experiment, weak):
     """The identify command's JSON carries the band and the snap excitation; the CLI flags the cruise gap."""
-    import json
-    import subprocess
-    import sys
-
-    d = noise.simulate_noisy(1e-7, 1, seed=4, settings=experiment)
+    d = ns.simulate_noisy(1e-7, 1, seed=4, settings=experiment)
     path = tmp_path / "rec.npz"
     np.savez(path, t=d.t, r=d.r, rho=d.rho, u=d.u[0], y=d.y[0])
     proc = subprocess.run([sys.executable, "-m", "lpvff", "identify", str(path), "--json", str(tmp_path / "o.json")],

@@ -16,7 +16,7 @@ from threadpoolctl import threadpool_limits
 import lpvff.benchmark as bm
 from lpvff import plotting as lp
 from lpvff.estimator import KernelEstimator
-from lpvff.feedforward import ParameterFunction
+from lpvff.functions import Analytic
 
 
 @pytest.fixture(scope="module", autouse=True)
@@ -75,7 +75,7 @@ def test_snap_contributions(res):
 def test_udyn_surface_is_eq24(res):
     rho, drho = np.linspace(0.2, 0.8, 7), np.linspace(-0.5, 0.5, 5)
     plant = res.plant
-    true = ParameterFunction(lambda r, d: plant.theta_snap(r, d))
+    true = Analytic(lambda r, d: plant.theta_snap(r, d))
     Z = lp.udyn_surface(true, rho, drho, r2=1.0, r3=20.0)
     R, D = np.meshgrid(rho, drho)
     d1, d2 = plant.theta_snap(R, 1), plant.theta_snap(R, 2)

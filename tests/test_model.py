@@ -1,0 +1,174 @@
+"""The feedforward model as data (lpvff.model, lpvff.functions): u_ff = d^n/dt^n w_ff exactly, its
+static and LTI limits, specs and model files (and what a hostile one gets), the drive table."""
+import json
+
+import numpy as np
+import pytest
+
+from lpvff.benchmark import BenchmarkSettings
+from lpvff.errors import LpvffError
+from lpvff.feedforward import plant_model, polynomial_model, true_feedforwards
+from lpvff.functions import Analytic, BasisExpansion, constant
+from lpvff.basis import HilbertBasis
+from lpvff.model import FeedforwardModel, ModelSpec, Reference, Term, load_model, regressors
+from lpvff.plant import TwoMassSpringDamper
+
+P = TwoMassSpringDamper()
+TRAJ = BenchmarkSettings().trajectory()
+
+
+def test_dynamic_force_is_the_second_derivative_of_w_ff():
+    """w_ff = 1.5 r + theta_snap(r) r'' differentiated numerically (fine central differences)."""
+    model = polynomial_model([constant(1.5), Analytic(lambda rho, d: P.theta_snap(rho, d))], orders=(0, 2))
+    ff = model.for_simulation("dynamic", origin=0.0)
+    h = 1e-4
+    t = np.linspace(1.0, 2.5, 301)
+
+    def w_ff(tt):
+        R = TRAJ(tt, 4)
+        return 1.5 * R[0] + P.theta_snap(R[0]) * R[2]
+
+    num = (w_ff(t + h) - 2 * w_ff(t) + w_ff(t - h)) / h**2
+    R = TRAJ(t, 4)
+    assert np.max(np.abs(ff.force(R, R[:3]) - num)) < 1e-6 * np.max(np.abs(num))
+
+
+def test_static_and_dynamic_differ_exactly_by_u_dyn_of_eq24():
+    """Written out here from the chain rule, not by the code that makes the total."""
+    ffs = true_feedforwards(P)
+    t, R = TRAJ.sample(2e-3)
+    rho, drho, ddrho = R[:3]
+    u_dyn = (ddrho * P.theta_snap(rho, 1) * R[2] + drho**2 * P.theta_snap(rho, 2) * R[2]
+             + 2 * drho * P.theta_snap(rho, 1) * R[3])
+    diff = ffs["dynamic_lpv"].force(R, R[:3]) - ffs["static_lpv"].force(R, R[:3])
+    assert np.allclose(diff, u_dyn, atol=1e-15)
+    assert np.max(np.abs(u_dyn)) > 1e-4
+
+
+def test_constant_parameters_make_dynamic_equal_static_and_lti_freezes_rho():
+    model = polynomial_model([constant(2.0), constant(3e-5)], orders=(0, 2))
+    t, R = TRAJ.sample(2e-3)
+    a = model.for_simulation("dynamic").force(R, R[:3])
+    b = model.for_simulation("static").force(R, R[:3])
+    assert np.array_equal(a, b)
+    assert np.allclose(a, 2.0 * R[2] + 3e-5 * R[4])
+    lti = true_feedforwards(P, rho_bar=0.5)["lti"].force(R, R[:3])
+    expect = P.c2 * R[1] + (P.m1 + P.m2) * R[2] + P.theta_snap(np.array([0.5]))[0] * R[4]
+    assert np.allclose(lti, expect)
+
+
+def test_sampled_reference_agrees_with_exact_derivatives():
+    """force() on a sampled reference (the command's path) vs the trajectory's exact derivatives."""
+    model = plant_model(P)
+    t, R = TRAJ.sample(2e-3)
+    exact = model.for_simulation("dynamic").force(R, R[:3])
+    sampled = model.force(Reference.from_samples(t, R[0]))
+    rel = np.linalg.norm(sampled["u_ff"] - exact) / np.linalg.norm(exact)
+    assert rel < 1e-3
+    # the per-term columns add up to u_ff
+    assert np.allclose(sum(sampled[k] for k in ("velocity", "acceleration", "snap")), sampled["u_ff"])
+
+
+def test_forcing_terms_integrate_n_times_in_w_and_give_the_force_back():
+    spec = ModelSpec((Term("f", "coulomb"), Term("o", "offset"), Term("c", "cogging", period=0.1)))
+    t = np.linspace(0, 2, 2001)
+    x = 0.3 * np.sin(np.pi * t) ** 2
+    reg = regressors(spec, t, x)
+    # offset: w = t^2 / 2 (exactly, the integrator is exact for polynomials up to cubic)
+    assert np.allclose(reg["o"], t**2 / 2, atol=1e-12)
+    # cogging: second difference of its w-regressor is sin(2 pi x / P)
+    d2 = np.diff(reg["c_sin"], 2) / (t[1] - t[0]) ** 2
+    assert np.max(np.abs(d2 - np.sin(2 * np.pi * x / 0.1)[1:-1])) < 2e-3
+
+
+def test_one_integration_model():
+    """integrations 1: w = int u, u_ff = d/dt w_ff (a cyclic robot joint)."""
+    spec = ModelSpec((Term("inertia", "velocity", "se"),), integrations=1)
+    J = Analytic(lambda rho, d: [2 + np.cos(rho), -np.sin(rho), -np.cos(rho)][d])
+    model = FeedforwardModel(spec, {"inertia": J}, (0.0, 1.0))
+    t = np.linspace(0.5, 2.0, 151)
+    R = TRAJ(t, 4)
+    h = 1e-5
+    w = lambda tt: (2 + np.cos(TRAJ(tt, 1)[0])) * TRAJ(tt, 1)[1]
+    num = (w(t + h) - w(t - h)) / (2 * h)
+    assert np.max(np.abs(model.for_simulation("dynamic").force(R, R[:3]) - num)) < 1e-6 * np.max(np.abs(num))
+
+
+def test_spec_errors_are_one_line():
+    for bad, text in (({"terms": [{"name": "a", "regressor": "jerkk"}]}, "unknown regressor"),
+                      ({"terms": [{"name": "a", "regressor": "position", "kernel": "rbf"}]}, "unknown kernel"),
+                      ({"terms": [{"name": "c", "regressor": "cogging"}]}, "period"),
+                      ({"terms": []}, "non-empty"),
+                      ({"terms": [{"name": "a", "regressor": "position"}], "integrations": 3}, "integrations"),
+                      ({"terms": [{"name": "a", "regressor": "position"}, {"name": "a", "regressor": "integral"}]},
+                       "unique")):
+        with pytest.raises(LpvffError, match=text) as info:
+            ModelSpec.from_dict(bad)
+        assert "\n" not in str(info.value)
+
+
+def _model_file(tmp_path, model, **extra):
+    path = tmp_path / "m.json"
+    path.write_text(json.dumps({"model": model.to_dict(), **extra}))
+    return path
+
+
+def test_model_file_round_trip_is_exact(tmp_path):
+    basis = HilbertBasis(0.5, 0.6, 12)
+    w = np.random.default_rng(0).normal(size=12)
+    model = FeedforwardModel(ModelSpec.paper(), {"velocity": constant(0.1), "acceleration": constant(1.5),
+                                                 "snap": BasisExpansion(basis, w)}, (0.2, 0.8))
+    back = load_model(_model_file(tmp_path, model))
+    rho = np.linspace(0.2, 0.8, 33)
+    for d in (0, 1, 2):
+        assert np.array_equal(back.theta("snap", rho, d), model.theta("snap", rho, d))
+
+
+@pytest.mark.parametrize("edit, text", [
+    (lambda d: d["model"].pop("parameters"), "parameters"),
+    (lambda d: d["model"]["parameters"]["snap"].update(weights=[1.0, 2.0]), "weights"),
+    (lambda d: d["model"]["parameters"]["snap"].update(kind="pickle"), "unknown parameter kind"),
+    (lambda d: d["model"]["spec"]["terms"].append({"name": "x", "regressor": "magic"}), "unknown regressor"),
+    (lambda d: d["model"]["parameters"].update(extra={"kind": "constant", "value": 1.0}), "belong to no term"),
+    (lambda d: d["model"]["parameters"]["velocity"].update(value="1.0"), "number"),
+    (lambda d: d["model"]["parameters"]["snap"].update(weights=[0.0] * 3_000_000), "more than a model file"),
+    (lambda d: d["model"].update(version=99), "version"),
+    (lambda d: d["model"]["parameters"]["snap"]["basis"].update(M=10**9), "more than a model file"),
+])
+def test_edited_or_hostile_model_files_get_one_line(tmp_path, edit, text):
+    model = FeedforwardModel(ModelSpec.paper(), {"velocity": constant(0.1), "acceleration": constant(1.5),
+                                                 "snap": BasisExpansion(HilbertBasis(0.5, 0.6, 12), np.ones(12))},
+                             (0.2, 0.8))
+    d = {"model": model.to_dict()}
+    edit(d)
+    path = tmp_path / "m.json"
+    path.write_text(json.dumps(d))
+    with pytest.raises(LpvffError, match=text) as info:
+        load_model(path)
+    assert "\n" not in str(info.value)
+
+
+def test_nan_truncated_and_non_json_files_refused(tmp_path):
+    model = FeedforwardModel(ModelSpec.paper(), {"velocity": constant(0.1), "acceleration": constant(1.5),
+                                                 "snap": constant(1e-5)}, (0.2, 0.8))
+    text = json.dumps({"model": model.to_dict()})
+    for name, body, msg in (("nan.json", text.replace("1.5", "NaN"), "not a number"),
+                            ("cut.json", text[: len(text) // 2], "not valid JSON"),
+                            ("bin.json", "\x00\x01", "not valid JSON")):
+        p = tmp_path / name
+        p.write_text(body)
+        with pytest.raises(LpvffError, match=msg):
+            load_model(p)
+
+
+def test_export_interpolation_error_falls_with_the_square_of_the_spacing():
+    model = plant_model(P)
+    _, _, e201 = model.export_table(201)
+    cols, rows, e1001 = model.export_table(1001)
+    assert cols[:4] == ["rho", "velocity", "velocity_d1", "velocity_d2"]
+    assert rows.shape == (1001, 10)
+    # linear interpolation of a smooth function: error ~ h^2 / 8 max|theta''| / max|theta|
+    assert 20 < e201 / e1001 < 30
+    snap = P.theta_snap(np.linspace(0.2, 0.8, 1001))
+    assert e1001 == pytest.approx((0.6 / 1000) ** 2 / 8 * abs(P.theta_snap(np.array([0.5]), 2)[0]) / snap.max(),
+                                  rel=0.05)
