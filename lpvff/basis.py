@@ -5,6 +5,24 @@ eigenfunctions of that domain, ``k(x, x') ~ sum_j S(sqrt(lambda_j)) phi_j(x) phi
 with ``S`` the kernel's spectral density.  A basis object has ``M`` functions, evaluates them
 (and their derivatives) with ``basis(x, derivative)`` and gives the frequencies ``sqrt(lambda_j)``
 at which the spectral density weighs them.
+
+:class:`HilbertBasis` is the 1-D basis of an interval; :class:`TensorHilbertBasis` is its
+d-dimensional version on a box: products of 1-D eigenfunctions, one per dimension.  Both
+hand the kernel's spectral density its argument the same way, through ``spectral_points``
+(``(M,)`` frequencies in 1-D, ``(M, d)`` frequency vectors in d dimensions), so that
+``kernel.spectral_density(basis.spectral_points)`` are the prior variances of the weights.
+
+Size of the tensor basis.  Per dimension the 1-D rule needs ``m_i ~ 1.75 c S_i / l_i``
+functions (``S_i`` half the data range, ``c`` the boundary factor, 1.5 to 3.2); the full grid
+has ``prod_i m_i`` products.  Keeping only the products inside the ellipsoid
+``sum_i (j_i / m_i)^2 <= 1`` (the level set of the SE spectral density at the 1-D cut-off)
+keeps the fraction ``pi^(d/2) / (2^d Gamma(d/2 + 1))`` of the grid: 0.79 (d = 2), 0.52 (3),
+0.31 (4), 0.16 (5).  With m_i = 10 to 20 that is about 80 to 320 functions in two dimensions
+(cheap: the estimator's P x P algebra), 500 to 4000 in three (the edge: a 4000 x 4000 weight
+covariance is 128 MB and the O(N P^2) QR of a long record costs minutes), and beyond 4000 for
+d >= 4 unless the length scales are long compared with the data range: the reduced-rank
+solver stops being practical there, and ``max_M`` truncates the basis to the functions of
+largest spectral weight.
 """
 from __future__ import annotations
 
@@ -25,9 +43,16 @@ class HilbertBasis:
     half_width: float
     M: int
 
+    dim = 1
+
     @property
     def frequencies(self) -> np.ndarray:
         return np.pi * np.arange(1, self.M + 1) / (2 * self.half_width)
+
+    @property
+    def spectral_points(self) -> np.ndarray:
+        """Where the spectral density weighs each function: the ``(M,)`` frequencies ``sqrt(lambda_j)``."""
+        return self.frequencies
 
     def __call__(self, x, derivative: int = 0) -> np.ndarray:
         x = np.asarray(x, dtype=float)
@@ -58,3 +83,139 @@ class HilbertBasis:
     def adequate_for(self, rho, length_scale: float, accuracy: float = 1.0) -> bool:
         want = HilbertBasis.for_data(rho, length_scale, accuracy=accuracy, max_M=10**6)
         return self.half_width >= 0.8 * want.half_width and self.M >= 0.8 * min(want.M, 256)
+
+
+@dataclass(frozen=True)
+class TensorHilbertBasis:
+    """Laplacian eigenfunctions of the box ``prod_i [center_i - half_width_i, center_i + half_width_i]``.
+
+    Dirichlet boundary; each function is a product of 1-D ones (:class:`HilbertBasis`), one per
+    dimension: ``phi_j(x) = prod_i phi_{j_i}(x_i)`` for a multi-index ``j = indices[m]`` of
+    positive ints, with eigenvalue ``lambda_j = sum_i (pi j_i / (2 half_width_i))^2``.  The
+    spectral density of a stationary kernel weighs ``phi_j`` at the frequency vector
+    ``omega_j = (pi j_i / (2 half_width_i))_i`` (:attr:`spectral_points`, ``(M, d)``), so that
+    ``k(x, x') ~ sum_j S(omega_j) phi_j(x) phi_j(x')``; for the separable SE kernel this is the
+    product of the 1-D approximations restricted to the kept multi-indices.
+    """
+
+    centers: tuple
+    half_widths: tuple
+    indices: np.ndarray          # (M, d) positive ints
+
+    def __post_init__(self):
+        c = tuple(float(v) for v in np.atleast_1d(self.centers))
+        h = tuple(float(v) for v in np.atleast_1d(self.half_widths))
+        idx = np.asarray(self.indices, dtype=int)
+        if idx.ndim == 1:
+            idx = idx[:, None]
+        if len(c) != len(h) or idx.ndim != 2 or idx.shape[1] != len(c):
+            raise ValueError(f"centers ({len(c)}), half_widths ({len(h)}) and indices {idx.shape} disagree in dimension")
+        if np.any(idx < 1) or np.any(np.asarray(h) <= 0):
+            raise ValueError("basis multi-indices must be >= 1 and half widths > 0")
+        object.__setattr__(self, "centers", c)
+        object.__setattr__(self, "half_widths", h)
+        object.__setattr__(self, "indices", idx)
+
+    @property
+    def dim(self) -> int:
+        return len(self.centers)
+
+    @property
+    def M(self) -> int:
+        return int(self.indices.shape[0])
+
+    @property
+    def spectral_points(self) -> np.ndarray:
+        """Frequency vectors ``(M, d)`` at which the spectral density weighs each product."""
+        return np.pi * self.indices / (2 * np.asarray(self.half_widths))[None, :]
+
+    @property
+    def frequencies(self) -> np.ndarray:
+        """Alias of :attr:`spectral_points`, so that code written for the 1-D basis
+        (``kernel.spectral_density(basis.frequencies)``) gets the right argument."""
+        return self.spectral_points
+
+    @property
+    def eigenvalues(self) -> np.ndarray:
+        """Laplacian eigenvalues ``lambda_j = |omega_j|^2``, shape (M,)."""
+        return np.sum(self.spectral_points**2, axis=1)
+
+    def factor(self, i: int) -> HilbertBasis:
+        """The 1-D basis of dimension ``i`` that holds every index used there."""
+        return HilbertBasis(self.centers[i], self.half_widths[i], int(self.indices[:, i].max()))
+
+    def __call__(self, x, derivative=0) -> np.ndarray:
+        """Basis functions (or their partial derivatives) at ``x`` of shape ``(N, d)``: ``(N, M)``.
+
+        ``derivative`` is a multi-index of d orders (an int is accepted for d = 1, and 0 for any d).
+        Outside the box every function is 0.
+        """
+        x = np.asarray(x, dtype=float)
+        if x.ndim == 1 and self.dim == 1:
+            x = x[:, None]
+        if x.ndim != 2 or x.shape[1] != self.dim:
+            raise ValueError(f"points must have shape (N, {self.dim}), got {x.shape}")
+        orders = _orders(derivative, self.dim)
+        out = np.ones((x.shape[0], self.M))
+        for i in range(self.dim):
+            one = self.factor(i)(x[:, i], orders[i])          # (N, m_i), column j-1 is index j
+            out *= one[:, self.indices[:, i] - 1]
+        return out
+
+    @classmethod
+    def for_data(cls, rho, length_scales, *, boundary: float = 1.5, accuracy: float = 1.0,
+                 min_M: int = 8, max_M: int = 4096, selection: str = "ellipse") -> "TensorHilbertBasis":
+        """Box and multi-indices from the data's rho ``(N, d)`` and one length scale per dimension.
+
+        Per dimension the box and the number ``m_i`` of 1-D functions follow
+        :meth:`HilbertBasis.for_data` (same ``boundary``, ``accuracy``, ``min_M`` and a cap of 256).
+        ``selection="grid"`` keeps all ``prod m_i`` products; ``"ellipse"`` (default) those with
+        ``sum_i (j_i / m_i)^2 <= 1``.  They are ordered by decreasing spectral weight of the SE
+        kernel with these length scales (increasing ``sum_i (l_i omega_i)^2``); if more than
+        ``max_M`` remain, the ``max_M`` of largest weight are kept.  For d = 1 this is exactly
+        the 1-D basis of :meth:`HilbertBasis.for_data`.
+        """
+        rho = np.asarray(rho, dtype=float)
+        if rho.ndim == 1:
+            rho = rho[:, None]
+        if rho.ndim != 2 or rho.shape[0] < 1:
+            raise ValueError(f"rho must have shape (N, d), got {rho.shape}")
+        d = rho.shape[1]
+        ell = np.broadcast_to(np.asarray(length_scales, dtype=float).ravel(), (d,)) if np.size(length_scales) in (1, d) \
+            else None
+        if ell is None:
+            raise ValueError(f"need one length scale per dimension ({d}), got {np.size(length_scales)}")
+        if selection not in ("ellipse", "grid"):
+            raise ValueError(f"selection must be 'ellipse' or 'grid', got {selection!r}")
+        ones = [HilbertBasis.for_data(rho[:, i], float(ell[i]), boundary=boundary, accuracy=accuracy,
+                                      min_M=min_M, max_M=256) for i in range(d)]
+        m = np.array([b.M for b in ones])
+        grids = np.meshgrid(*[np.arange(1, mi + 1) for mi in m], indexing="ij")
+        idx = np.stack([g.ravel() for g in grids], axis=1)
+        if selection == "ellipse":
+            idx = idx[np.sum((idx / m[None, :]) ** 2, axis=1) <= 1 + 1e-12]
+        hw = np.array([b.half_width for b in ones])
+        q = np.sum((ell[None, :] * np.pi * idx / (2 * hw[None, :])) ** 2, axis=1)
+        order = np.lexsort((*idx.T[::-1], q))          # by weight, ties by the multi-index
+        idx = idx[order][:max_M]
+        return cls(tuple(b.center for b in ones), tuple(hw), idx)
+
+    def adequate_for(self, rho, length_scales, accuracy: float = 1.0) -> bool:
+        """The box and the per-dimension resolution suit these length scales (as 1-D ``adequate_for``)."""
+        rho = np.asarray(rho, dtype=float)
+        rho = rho[:, None] if rho.ndim == 1 else rho
+        ell = np.broadcast_to(np.asarray(length_scales, dtype=float).ravel(), (self.dim,))
+        return all(self.factor(i).adequate_for(rho[:, i], float(ell[i]), accuracy) for i in range(self.dim))
+
+
+def _orders(derivative, d: int) -> tuple:
+    if np.ndim(derivative) == 0:
+        k = int(derivative)
+        if k < 0 or k != derivative or (d > 1 and k != 0):
+            raise ValueError(f"a derivative of a basis in {d} dimension(s) needs a multi-index of {d} "
+                             f"non-negative orders, got {derivative!r}")
+        return (k,) * d if d == 1 else (0,) * d
+    orders = tuple(int(a) for a in derivative)
+    if len(orders) != d or any(a < 0 for a in orders):
+        raise ValueError(f"a derivative multi-index for {d} dimension(s) must be {d} non-negative ints, got {derivative!r}")
+    return orders

@@ -10,6 +10,13 @@ Two extras that the feedforward needs:
 * the spectral density ``S(omega)`` of stationary kernels, used by the reduced-rank
   (Hilbert-space) solver in :mod:`lpvff.estimator`.
 
+A scheduling variable of several dimensions is an array ``rho`` of shape ``(N, d)``.
+:class:`SquaredExponential` then takes one length scale per dimension (ARD); derivative
+orders become multi-indices ``dx = (a_1, ..., a_d)`` (the order in each dimension), and the
+kernel, being a product over dimensions, has the product of the 1-D derivative formulas as
+its derivative kernels.  A scalar rho of shape ``(N,)`` with an int order ``dx = k`` is the
+1-D case, unchanged.
+
 Paper eq. (19) is :class:`SquaredExponential`.  The paper calls the kernel of a
 constant parameter "identity"; an identity matrix would make theta(rho) white
 noise in time.  A constant parameter theta(rho) = theta has covariance
@@ -26,6 +33,8 @@ import numpy as np
 def _hermite_prob(n: int, z: np.ndarray) -> np.ndarray:
     """Probabilists' Hermite polynomial He_n(z) (recurrence He_{n+1} = z He_n - n He_{n-1})."""
     h0, h1 = np.ones_like(z), z
+    if n < 0:
+        raise ValueError(f"Hermite polynomial of negative order {n}")
     if n == 0:
         return h0
     for k in range(1, n):
@@ -33,8 +42,44 @@ def _hermite_prob(n: int, z: np.ndarray) -> np.ndarray:
     return h1
 
 
+def _as_points(X, d: int | None = None) -> np.ndarray:
+    """Points as an ``(N, d)`` array: ``(N,)`` is N points of one dimension, a scalar is one point."""
+    X = np.asarray(X, dtype=float)
+    if X.ndim == 0:
+        X = X.reshape(1, 1)
+    elif X.ndim == 1:
+        X = X[:, None]
+    elif X.ndim != 2:
+        raise ValueError(f"points must have shape (N,) or (N, d), got {X.shape}")
+    if d is not None and X.shape[1] != d:
+        raise ValueError(f"points have {X.shape[1]} dimension(s), the kernel has {d}")
+    return X
+
+
+def multi_index(order, d: int) -> tuple[int, ...]:
+    """A derivative order as a multi-index of d non-negative ints.
+
+    An int ``k`` is ``(k,)`` for d = 1; for d > 1 only ``0`` (no derivative) is accepted as an int.
+    """
+    if np.ndim(order) == 0:
+        k = int(order)
+        if k != order or k < 0:
+            raise ValueError(f"a derivative order must be a non-negative int, got {order!r}")
+        if d == 1:
+            return (k,)
+        if k == 0:
+            return (0,) * d
+        raise ValueError(f"a derivative in a rho of {d} dimensions needs a multi-index of {d} orders, got {order!r}")
+    idx = tuple(int(a) for a in order)
+    if len(idx) != d or any(a < 0 or a != b for a, b in zip(idx, order)):
+        raise ValueError(f"a derivative multi-index for {d} dimension(s) must be {d} non-negative ints, got {order!r}")
+    return idx
+
+
 @dataclass(frozen=True)
 class Hyperparameter:
+    """One positive hyperparameter: its value and its (positive) bounds."""
+
     name: str
     value: float
     bounds: tuple[float, float]
@@ -48,7 +93,7 @@ class Hyperparameter:
 
 
 class Kernel:
-    """Base class: a positive semi-definite covariance function of a scalar rho."""
+    """Base class: a positive semi-definite covariance function of rho (scalar, or a vector of d entries)."""
 
     hyperparameters: tuple[Hyperparameter, ...] = ()
     stationary = True
@@ -74,7 +119,7 @@ class Kernel:
         raise NotImplementedError
 
     def diag(self, X, d=0):
-        """Variance of the d-th derivative at each X (diagonal of k^(d,d)(X, X))."""
+        """Variance of the d-th derivative at each X (diagonal of k^(d,d)(X, X)); d an int or a multi-index."""
         return np.diag(self(X, X, dx=d, dy=d)).copy()
 
     def spectral_density(self, omega, eval_gradient=False):
@@ -85,7 +130,7 @@ class Kernel:
 
 
 class ConstantKernel(Kernel):
-    """``k(rho, rho') = sigma^2``: a parameter that does not depend on rho."""
+    """``k(rho, rho') = sigma^2``: a parameter that does not depend on rho (of any dimension)."""
 
     def __init__(self, variance: float = 1.0, variance_bounds=(1e-12, 1e12)):
         self.variance = float(variance)
@@ -96,10 +141,11 @@ class ConstantKernel(Kernel):
         return ConstantKernel(float(np.exp(theta[0])), self.variance_bounds)
 
     def __call__(self, X, Y=None, eval_gradient=False, dx=0, dy=0):
-        X = np.atleast_1d(np.asarray(X, dtype=float))
-        Y = X if Y is None else np.atleast_1d(np.asarray(Y, dtype=float))
-        value = self.variance if (dx == 0 and dy == 0) else 0.0
-        K = np.full((X.size, Y.size), value)
+        X = _as_points(X)
+        Y = X if Y is None else _as_points(Y, X.shape[1])
+        d = X.shape[1]
+        zero = not any(multi_index(dx, d)) and not any(multi_index(dy, d))
+        K = np.full((X.shape[0], Y.shape[0]), self.variance if zero else 0.0)
         if eval_gradient:
             return K, K[:, :, None].copy()
         return K
@@ -109,52 +155,160 @@ class ConstantKernel(Kernel):
 
 
 class SquaredExponential(Kernel):
-    """``k(rho, rho') = sigma^2 exp(-(rho - rho')^2 / (2 l^2))`` (paper eq. 19)."""
+    """``k(rho, rho') = sigma^2 exp(-sum_i (rho_i - rho'_i)^2 / (2 l_i^2))`` (paper eq. 19 for d = 1).
 
-    def __init__(self, variance: float = 1.0, length_scale: float = 1.0,
+    ``length_scale`` a float: the paper's kernel; points of shape ``(N,)`` (or ``(N, d)``, then
+    isotropic: one length scale for all dimensions).  A sequence of d length scales: one per
+    dimension of rho (ARD), points of shape ``(N, d)``.  Hyperparameters (``theta`` = their
+    logs): ``variance``, then ``length_scale`` (float) or ``length_scale_1`` ... ``length_scale_d``.
+    ``length_scale_bounds`` is one ``(low, high)`` pair for every length scale, or d pairs.
+    """
+
+    def __init__(self, variance: float = 1.0, length_scale=1.0,
                  variance_bounds=(1e-12, 1e12), length_scale_bounds=(1e-3, 1e3)):
         self.variance = float(variance)
-        self.length_scale = float(length_scale)
         self.variance_bounds = tuple(variance_bounds)
-        self.length_scale_bounds = tuple(length_scale_bounds)
-        self.hyperparameters = (
-            Hyperparameter("variance", self.variance, self.variance_bounds),
-            Hyperparameter("length_scale", self.length_scale, self.length_scale_bounds),
-        )
+        self.ard = np.ndim(length_scale) > 0
+        if self.ard:
+            ell = np.asarray(length_scale, dtype=float).ravel()
+            if ell.size == 0:
+                raise ValueError("length_scale needs at least one value")
+            self.length_scale = ell
+            bounds = np.asarray(length_scale_bounds, dtype=float)
+            if bounds.shape == (2,):
+                bounds = np.tile(bounds, (ell.size, 1))
+            if bounds.shape != (ell.size, 2):
+                raise ValueError(f"length_scale_bounds must be one (low, high) pair or {ell.size} pairs, "
+                                 f"got shape {bounds.shape}")
+            # as given: one pair for all, or one pair per dimension (clone_with_theta passes it on)
+            self.length_scale_bounds = (tuple(map(tuple, np.asarray(length_scale_bounds, float).tolist()))
+                                        if np.ndim(length_scale_bounds) == 2 else tuple(length_scale_bounds))
+            self._bounds_per_dim = [tuple(b) for b in bounds.tolist()]
+            ls = tuple(Hyperparameter(f"length_scale_{i + 1}", float(v), b)
+                       for i, (v, b) in enumerate(zip(ell, self._bounds_per_dim)))
+        else:
+            self.length_scale = float(length_scale)
+            self.length_scale_bounds = tuple(length_scale_bounds)
+            ls = (Hyperparameter("length_scale", self.length_scale, self.length_scale_bounds),)
+        self.hyperparameters = (Hyperparameter("variance", self.variance, self.variance_bounds),) + ls
+
+    @property
+    def input_dim(self) -> int | None:
+        """Number of dimensions of rho (ARD), or None (a single length scale fits any)."""
+        return int(self.length_scale.size) if self.ard else None
+
+    @property
+    def length_scales(self) -> np.ndarray:
+        """The length scales as an array (one entry for a single length scale)."""
+        return np.atleast_1d(np.asarray(self.length_scale, dtype=float))
 
     def clone_with_theta(self, theta):
-        return SquaredExponential(float(np.exp(theta[0])), float(np.exp(theta[1])),
-                                  self.variance_bounds, self.length_scale_bounds)
+        theta = np.asarray(theta, dtype=float)
+        ell = np.exp(theta[1:]) if self.ard else float(np.exp(theta[1]))
+        return SquaredExponential(float(np.exp(theta[0])), ell, self.variance_bounds, self.length_scale_bounds)
+
+    def _ells(self, d: int) -> np.ndarray:
+        if self.ard:
+            return self.length_scale
+        return np.full(d, self.length_scale)
+
+    @staticmethod
+    def _factor(z, ell, a, b, with_gradient, scale=1.0):
+        """1-D factor ``scale (-1)^a l^{-(a+b)} He_{a+b}(z) g(z)`` and its derivative in log l."""
+        n = a + b
+        g = np.exp(-0.5 * z**2)
+        He = _hermite_prob(n, z)
+        f = scale * (-1) ** a * ell ** (-n) * He * g
+        if not with_gradient:
+            return f, None
+        # d/dlog(l) of l^{-n} He_n(z) g(z) with dz/dlog(l) = -z, using He_n' = n He_{n-1}:
+        dHe = n * _hermite_prob(n - 1, z) if n > 0 else np.zeros_like(z)
+        df = scale * (-1) ** a * ell ** (-n) * g * (-n * He - z * dHe + z**2 * He)
+        return f, df
 
     def __call__(self, X, Y=None, eval_gradient=False, dx=0, dy=0):
         """Kernel matrix of ``d^dx/dX^dx d^dy/dY^dy k(X, Y)``; gradient w.r.t. log hyperparameters.
 
-        With ``z = (X - Y)/l`` and ``g = exp(-z^2/2)``:
-        ``d^a_X d^b_Y k = sigma^2 (-1)^a l^{-(a+b)} He_{a+b}(z) g``.
+        Per dimension, with ``z = (X - Y)/l`` and ``g = exp(-z^2/2)``:
+        ``d^a_X d^b_Y exp(-z^2/2) = (-1)^a l^{-(a+b)} He_{a+b}(z) g``; the kernel of a
+        multi-index ``(a_i), (b_i)`` is sigma^2 times the product of these factors.
+        ``X``, ``Y``: ``(N,)`` or ``(N, d)``; ``dx``, ``dy``: an int (d = 1) or multi-indices.
+        The gradient has one slice per entry of ``theta`` (variance, then length scale(s)).
         """
-        X = np.atleast_1d(np.asarray(X, dtype=float))
-        Y = X if Y is None else np.atleast_1d(np.asarray(Y, dtype=float))
-        ell = self.length_scale
-        z = (X[:, None] - Y[None, :]) / ell
-        g = np.exp(-0.5 * z**2)
-        n = dx + dy
-        He = _hermite_prob(n, z)
-        K = self.variance * (-1) ** dx * ell ** (-n) * He * g
+        X = _as_points(X, self.input_dim)
+        Y = X if Y is None else _as_points(Y, X.shape[1])
+        d = X.shape[1]
+        a, b = multi_index(dx, d), multi_index(dy, d)
+        ells = self._ells(d)
+        if d == 1:       # the paper's kernel, same floating-point operations as before the ARD extension
+            z = (X[:, 0, None] - Y[None, :, 0]) / ells[0]
+            K, dK = self._factor(z, ells[0], a[0], b[0], eval_gradient, scale=self.variance)
+            return (K, np.stack([K, dK], axis=-1)) if eval_gradient else K
+        factors, dfactors = [], []
+        for i in range(d):
+            z = (X[:, i, None] - Y[None, :, i]) / ells[i]
+            f, df = self._factor(z, ells[i], a[i], b[i], eval_gradient)
+            factors.append(f)
+            dfactors.append(df)
+        K = self.variance * np.prod(factors, axis=0)
         if not eval_gradient:
             return K
-        # d/dlog(l) of l^{-n} He_n(z) g(z) with dz/dlog(l) = -z, using He_n' = n He_{n-1}:
-        dHe = n * _hermite_prob(n - 1, z) if n > 0 else np.zeros_like(z)
-        dK_dlogl = self.variance * (-1) ** dx * ell ** (-n) * g * (-n * He - z * dHe + z**2 * He)
-        return K, np.stack([K, dK_dlogl], axis=-1)
+        grads = [K]
+        per_dim = []
+        for i in range(d):
+            others = [factors[j] for j in range(d) if j != i]
+            rest = np.prod(others, axis=0) if others else 1.0
+            per_dim.append(self.variance * rest * dfactors[i])
+        if self.ard:
+            grads.extend(per_dim)
+        else:
+            grads.append(np.sum(per_dim, axis=0))
+        return K, np.stack(grads, axis=-1)
+
+    def diag(self, X, d=0):
+        """Prior variance of the d-th derivative: ``sigma^2 prod_i (2 a_i - 1)!! / l_i^(2 a_i)`` at every X."""
+        X = _as_points(X, self.input_dim)
+        a = multi_index(d, X.shape[1])
+        ells = self._ells(X.shape[1])
+        v = self.variance
+        for ai, li in zip(a, ells):
+            v *= float(np.prod(np.arange(2 * ai - 1, 0, -2))) / li ** (2 * ai)
+        return np.full(X.shape[0], v)
 
     def spectral_density(self, omega, eval_gradient=False):
-        """``S(omega) = sigma^2 sqrt(2 pi) l exp(-l^2 omega^2 / 2)`` and its log-hyperparameter gradient."""
+        """``S(omega) = sigma^2 (2 pi)^(d/2) prod_i l_i exp(-sum_i l_i^2 omega_i^2 / 2)`` and its gradient.
+
+        ``omega``: ``(M,)`` frequencies for d = 1 (what :attr:`HilbertBasis.spectral_points` gives)
+        or ``(M, d)`` frequency vectors (:attr:`TensorHilbertBasis.spectral_points`).  For one
+        length scale and ``(M, d)`` vectors the kernel is the isotropic one in d dimensions.
+        The gradient ``(M, n_theta)`` is with respect to the log hyperparameters.
+        """
         omega = np.asarray(omega, dtype=float)
-        ell = self.length_scale
-        S = self.variance * np.sqrt(2 * np.pi) * ell * np.exp(-0.5 * (ell * omega) ** 2)
+        vector = omega.ndim == 2
+        if omega.ndim > 2:
+            raise ValueError(f"omega must have shape (M,) or (M, d), got {omega.shape}")
+        W = omega if vector else omega[..., None]
+        d = W.shape[-1]
+        if self.ard and d != self.length_scale.size:
+            raise ValueError(f"omega has {d} dimension(s), the kernel has {self.length_scale.size}")
+        ells = self._ells(d)
+        if d == 1:       # the paper's 1-D density, same floating-point operations as before
+            ell, om = ells[0], W[..., 0]
+            S = self.variance * np.sqrt(2 * np.pi) * ell * np.exp(-0.5 * (ell * om) ** 2)
+            if not eval_gradient:
+                return S
+            return S, np.stack([S, S * (1 - (ell * om) ** 2)], axis=-1)
+        q = (W * ells) ** 2                                   # (M, d): l_i^2 omega_i^2
+        S = self.variance * (2 * np.pi) ** (d / 2) * np.prod(ells) * np.exp(-0.5 * np.sum(q, axis=-1))
         if not eval_gradient:
             return S
-        return S, np.stack([S, S * (1 - (ell * omega) ** 2)], axis=-1)
+        if self.ard:
+            dl = S[..., None] * (1 - q)
+            return S, np.concatenate([S[..., None], dl], axis=-1)
+        return S, np.stack([S, S * (d - np.sum(q, axis=-1))], axis=-1)
 
     def __repr__(self):
+        if self.ard:
+            ls = ", ".join(f"{v:.4g}" for v in self.length_scale)
+            return f"SquaredExponential(variance={self.variance:.4g}, length_scale=[{ls}])"
         return f"SquaredExponential(variance={self.variance:.4g}, length_scale={self.length_scale:.4g})"
