@@ -2,8 +2,10 @@
 
 Tolerances: derivative kernels vs central differences (h = 1e-5 in rho): rtol 1e-6 relative to the
 largest entry; log-hyperparameter gradients vs central differences (e = 1e-6): rtol 1e-6, atol 1e-9;
-scikit-learn equality: 1e-12 relative; 1-D reproduction: bit for bit; reduced-rank kernel matrix:
-the largest error falls by more than 100x per doubling of the accuracy setting, to below 1e-8.
+scikit-learn equality: 1e-12 relative (kernel), 1e-9 (GP posterior mean); 1-D reproduction: bit for
+bit; reduced-rank kernel matrix: the largest error falls by more than 100x per doubling of the
+accuracy setting, to below 1e-8; reduced-rank GP posterior mean vs exact: 1e-5 / 1e-9 of the
+signal's range at accuracy 2 / 3.
 """
 import itertools
 
@@ -211,3 +213,33 @@ def test_tensor_basis_functions_are_orthonormal_on_the_box():
     gram = P.T @ P * (2.0 / n) * (4.0 / n)
     assert np.allclose(gram, np.eye(4), atol=1e-9)
     assert np.allclose(b.eigenvalues, np.sum(b.spectral_points**2, axis=1))
+
+
+def test_reduced_rank_posterior_matches_the_exact_gp_and_scikit_learn():
+    """GP regression in two dimensions: exact posterior mean (our ARD kernel) = scikit-learn's
+    GaussianProcessRegressor with an anisotropic RBF (to 1e-9 relative), and the tensor-basis
+    (weight-space) posterior mean = the exact one."""
+    gpr_mod = pytest.importorskip("sklearn.gaussian_process")
+    skk = pytest.importorskip("sklearn.gaussian_process.kernels")
+    rng = np.random.default_rng(11)
+    X = rng.uniform(-1, 1, (120, 2)) * [1.0, 0.6]
+    f = np.sin(2.0 * X[:, 0]) * np.cos(3.0 * X[:, 1])
+    y = f + 0.01 * rng.normal(size=f.size)
+    var, ell, noise = 0.8, [0.6, 0.4], 1e-4
+    Xs = rng.uniform(-0.9, 0.9, (40, 2)) * [1.0, 0.6]
+    k = SquaredExponential(var, ell)
+    K = k(X) + noise * np.eye(len(X))
+    exact = k(Xs, X) @ np.linalg.solve(K, y)
+    gpr = gpr_mod.GaussianProcessRegressor(skk.ConstantKernel(var, "fixed") * skk.RBF(ell, "fixed"),
+                                           alpha=noise, optimizer=None, normalize_y=False).fit(X, y)
+    assert np.allclose(exact, gpr.predict(Xs), rtol=1e-9, atol=1e-9 * np.ptp(f))
+    # derivative of the posterior mean: our derivative kernel against a central difference of sklearn's mean
+    h = 1e-5
+    d_exact = k(Xs, X, dx=(1, 0)) @ np.linalg.solve(K, y)
+    d_num = (gpr.predict(Xs + [h, 0]) - gpr.predict(Xs - [h, 0])) / (2 * h)
+    assert np.allclose(d_exact, d_num, rtol=1e-5, atol=1e-5 * np.abs(d_num).max())
+    for accuracy, tol in ((2.0, 1e-5), (3.0, 1e-9)):      # measured: 5e-7 (M = 234) and 2e-13 (M = 770)
+        basis = TensorHilbertBasis.for_data(X, ell, accuracy=accuracy)
+        Phi, s = basis(X), k.spectral_density(basis.spectral_points)
+        a = np.linalg.solve(Phi.T @ Phi + noise * np.diag(1 / s), Phi.T @ y)
+        assert np.abs(basis(Xs) @ a - exact).max() < tol * np.ptp(f)
