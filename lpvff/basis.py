@@ -12,17 +12,27 @@ hand the kernel's spectral density its argument the same way, through ``spectral
 (``(M,)`` frequencies in 1-D, ``(M, d)`` frequency vectors in d dimensions), so that
 ``kernel.spectral_density(basis.spectral_points)`` are the prior variances of the weights.
 
-Size of the tensor basis.  Per dimension the 1-D rule needs ``m_i ~ 1.75 c S_i / l_i``
+Size of the tensor basis.  Per dimension the 1-D rule needs ``m_i ~ 1.75 c S_i / l_i + 2``
 functions (``S_i`` half the data range, ``c`` the boundary factor, 1.5 to 3.2); the full grid
 has ``prod_i m_i`` products.  Keeping only the products inside the ellipsoid
 ``sum_i (j_i / m_i)^2 <= 1`` (the level set of the SE spectral density at the 1-D cut-off)
-keeps the fraction ``pi^(d/2) / (2^d Gamma(d/2 + 1))`` of the grid: 0.79 (d = 2), 0.52 (3),
-0.31 (4), 0.16 (5).  With m_i = 10 to 20 that is about 80 to 320 functions in two dimensions
-(cheap: the estimator's P x P algebra), 500 to 4000 in three (the edge: a 4000 x 4000 weight
-covariance is 128 MB and the O(N P^2) QR of a long record costs minutes), and beyond 4000 for
-d >= 4 unless the length scales are long compared with the data range: the reduced-rank
-solver stops being practical there, and ``max_M`` truncates the basis to the functions of
-largest spectral weight.
+keeps, for large m_i, the fraction ``pi^(d/2) / (2^d Gamma(d/2 + 1))`` of the grid (0.79, 0.52,
+0.31, 0.16 for d = 2..5), and less for the small m_i of practice.  Counted by
+:meth:`TensorHilbertBasis.for_data` (ellipse / grid) for ``l = S/2`` and ``l = S/4`` in every
+dimension, at ``accuracy`` 1 and 2 (the estimator's default):
+
+    l = S/2, acc. 1:  d=2: 41 / 64     d=3: 196 / 512      d=4: 804 / 4096      d=5: 2958 / 32768
+    l = S/2, acc. 2:  d=2: 234 / 324   d=3: 2686 / 5832    d=4: 26707 / 104976
+    l = S/4, acc. 1:  d=2: 119 / 169   d=3: 882 / 2028     d=4: 6708 / 28561
+    l = S/4, acc. 2:  d=2: 746 / 992   d=3: 13547 / 27900
+
+The weight-space solver costs O(N M^2) for its QR and O(M^3) per likelihood evaluation with an
+M x M weight covariance (8 M^2 bytes).  Two dimensions are cheap (tens to several hundred
+functions); three are the edge (1000-3000 functions: a 3000 x 3000 covariance is 72 MB and each
+likelihood evaluation some seconds, workable only for long length scales or accuracy 1); four
+and more are not practical with this basis unless the length scales are long compared with the
+data range.  ``max_M`` (default 4096) truncates the basis to the functions of largest spectral
+weight.
 """
 from __future__ import annotations
 
