@@ -52,22 +52,163 @@ from .kernels import ConstantKernel, Kernel, SquaredExponential
 EXACT_MAX_N = 20000
 """Largest record the exact solver accepts (its Gram matrix alone is 8 N^2 bytes)."""
 
+_CHUNK = 16384
+"""Rows of the feature matrix evaluated and reduced at a time (weight-space fits)."""
+
 
 def _r_factor(H: np.ndarray, w: np.ndarray, chunk: int = 8192):
     """``R``, ``Q^T w`` and ``||w - Q Q^T w||^2`` of ``H = Q R`` without forming Q.
 
-    A blocked ("tall-skinny") QR of ``[H | w]``: QR of each block of rows, then of
-    the stacked triangular factors; memory stays O(chunk P + P^2).
+    A blocked ("tall-skinny") QR of ``[H | w]`` (:class:`WeightStatistics`, block by block);
+    memory stays O(chunk P + P^2).
     """
-    N, P = H.shape
-    parts = []
-    for i in range(0, N, chunk):
-        A = np.column_stack([H[i:i + chunk], w[i:i + chunk]])
-        parts.append(linalg.qr(A, mode="r", check_finite=False)[0][:P + 1])
-    Ra = linalg.qr(np.vstack(parts), mode="r", check_finite=False)[0]
-    K = min(P, Ra.shape[0])
-    r0 = float(Ra[P, P] ** 2) if Ra.shape[0] > P else 0.0
-    return Ra[:K, :P], Ra[:K, P], r0
+    st = WeightStatistics(H.shape[1])
+    for i in range(0, H.shape[0], chunk):
+        st.update(H[i:i + chunk], w[i:i + chunk])
+    return st.R, st.z, st.r0
+
+
+class WeightStatistics:
+    """Sufficient statistics of a weight-space fit ``w = H a + e``: what the likelihood needs of the data.
+
+    With ``[H | w] = Q [R z; 0 rho]`` (a QR factorisation), ``||w - H a||^2 = ||z - R a||^2 + r0``
+    with ``r0 = ||w - Q Q^T w||^2``: the triangular ``R`` (K x P, K = min(n, P)), ``z = Q^T w``, ``r0``
+    and the number of samples ``n`` fix the posterior and the marginal likelihood of every
+    Gaussian prior on ``a``.  The statistics are built block by block (:meth:`update`: a QR of the
+    running factor stacked on the new rows), so a record larger than memory can be reduced from
+    disk; two reductions of disjoint rows combine with :meth:`merge` (the order of the rows does
+    not matter).  :meth:`subset` gives the statistics of a subset of the columns without the data.
+
+    ``layout`` names the columns: ``(term, basis, slice)`` triples (``basis`` a
+    :class:`~lpvff.basis.HilbertBasis` or None for a single column), and ``sum_squares`` holds
+    ``sum phi_i^2`` of each term's regressor and ``sum w^2`` (key ``"w"``), which the estimator
+    uses for its internal normalisation; ``rho_range`` is the range of the scheduling variable seen.
+    """
+
+    def __init__(self, P: int, layout=(), sum_squares=None, rho_range=None):
+        self.P = int(P)
+        self.layout = tuple(layout)
+        self.sum_squares = dict(sum_squares or {})
+        self.rho_range = rho_range
+        self.n = 0
+        self._Ra = np.zeros((0, self.P + 1))
+
+    # ------------------------------------------------------------ building
+    def update(self, H_block, w_block) -> "WeightStatistics":
+        """Add rows: ``H_block`` (m, P) and ``w_block`` (m,)."""
+        H_block = np.asarray(H_block, dtype=float)
+        w_block = np.asarray(w_block, dtype=float).reshape(-1)
+        if H_block.ndim != 2 or H_block.shape != (w_block.size, self.P):
+            raise ValueError(f"update needs H_block of shape (m, {self.P}) and w_block of shape (m,), "
+                             f"got {H_block.shape} and {w_block.shape}")
+        if w_block.size == 0:
+            return self
+        A = np.empty((self._Ra.shape[0] + w_block.size, self.P + 1))
+        A[:self._Ra.shape[0]] = self._Ra
+        A[self._Ra.shape[0]:, :self.P] = H_block
+        A[self._Ra.shape[0]:, self.P] = w_block
+        self._Ra = linalg.qr(A, mode="r", check_finite=False)[0][:self.P + 1]
+        self.n += w_block.size
+        return self
+
+    def add_sum_squares(self, name: str, x) -> None:
+        x = np.asarray(x, dtype=float)
+        self.sum_squares[name] = self.sum_squares.get(name, 0.0) + float(x @ x)
+
+    def add_rho(self, rho) -> None:
+        lo, hi = float(np.min(rho)), float(np.max(rho))
+        self.rho_range = (lo, hi) if self.rho_range is None else (min(lo, self.rho_range[0]),
+                                                                   max(hi, self.rho_range[1]))
+
+    def merge(self, other: "WeightStatistics") -> "WeightStatistics":
+        """The statistics of both sets of rows (same columns): what a parallel reduction combines."""
+        if other.P != self.P:
+            raise ValueError(f"cannot merge statistics of {other.P} and {self.P} columns")
+        out = WeightStatistics(self.P, self.layout, self.sum_squares, self.rho_range)
+        for k, v in other.sum_squares.items():
+            out.sum_squares[k] = out.sum_squares.get(k, 0.0) + v
+        if other.rho_range is not None:
+            out.add_rho(other.rho_range)
+        out._Ra, out.n = self._Ra, self.n
+        if other._Ra.shape[0]:
+            out.update(other._Ra[:, :self.P], other._Ra[:, self.P])
+            out.n = self.n + other.n
+        return out
+
+    # ------------------------------------------------------------ reading
+    @property
+    def K(self) -> int:
+        return min(self._Ra.shape[0], self.P)
+
+    @property
+    def R(self) -> np.ndarray:
+        return self._Ra[:self.K, :self.P]
+
+    @property
+    def z(self) -> np.ndarray:
+        return self._Ra[:self.K, self.P]
+
+    @property
+    def r0(self) -> float:
+        return float(self._Ra[self.P, self.P] ** 2) if self._Ra.shape[0] > self.P else 0.0
+
+    def subset(self, columns, layout=()) -> "WeightStatistics":
+        """Statistics of the columns ``columns`` (indices) of H alone: QR of ``[R[:, S] | z]``, plus r0."""
+        cols = np.asarray(columns, dtype=int).reshape(-1)
+        out = WeightStatistics(cols.size, layout, self.sum_squares, self.rho_range)
+        A = np.column_stack([self.R[:, cols], self.z])
+        Ra = linalg.qr(A, mode="r", check_finite=False)[0] if A.shape[0] else A
+        Ra = Ra[:cols.size + 1]
+        extra = self.r0
+        if Ra.shape[0] > cols.size:
+            extra += float(Ra[cols.size, cols.size] ** 2)
+            Ra = Ra.copy()
+            Ra[cols.size, cols.size] = np.sqrt(extra)
+        elif extra > 0:
+            Ra = np.vstack([Ra, np.zeros((1, cols.size + 1))])
+            Ra[-1, -1] = np.sqrt(extra)
+        out._Ra, out.n = Ra, self.n
+        return out
+
+    def scaled(self, column_scale, w_scale: float) -> "WeightStatistics":
+        """Statistics of ``[H diag(1/column_scale) | w / w_scale]`` (column scaling keeps R triangular)."""
+        out = WeightStatistics(self.P, self.layout, self.sum_squares, self.rho_range)
+        d = np.concatenate([1 / np.asarray(column_scale, dtype=float), [1 / w_scale]])
+        out._Ra, out.n = self._Ra * d[None, :], self.n
+        return out
+
+    @classmethod
+    def from_samples(cls, rho, regressors: dict, w, bases: dict, chunk: int = 65536) -> "WeightStatistics":
+        """Reduce samples block by block: each term's columns are ``phi`` (``bases[term]`` None) or
+        ``phi * basis(rho)``.  The arrays may be memory-mapped (``np.load(..., mmap_mode="r")``): only
+        ``chunk`` rows are in memory at a time."""
+        layout, P = [], 0
+        for name, basis in bases.items():
+            m = 1 if basis is None else basis.M
+            layout.append((name, basis, slice(P, P + m)))
+            P += m
+        st = cls(P, layout)
+        N = len(w)
+        H = np.empty((min(chunk, N), P))
+        for i in range(0, N, chunk):
+            r = np.asarray(rho[i:i + chunk], dtype=float)
+            m = r.size
+            wb = np.asarray(w[i:i + chunk], dtype=float)
+            for name, basis, sl in layout:
+                phi = np.asarray(regressors[name][i:i + chunk], dtype=float)
+                st.add_sum_squares(name, phi)
+                if basis is None:
+                    H[:m, sl] = phi[:, None]
+                else:
+                    H[:m, sl] = basis(r)
+                    H[:m, sl] *= phi[:, None]
+            st.add_sum_squares("w", wb)
+            st.add_rho(r)
+            st.update(H[:m], wb)
+        return st
+
+    def __repr__(self):
+        return f"WeightStatistics(n={self.n}, P={self.P}, r0={self.r0:.4g})"
 
 
 # ---------------------------------------------------------------------- the estimator
@@ -162,11 +303,17 @@ class KernelEstimator:
             self.blocks.append(_Block(name, kernel, scale, phi / scale))
 
     def _build_features(self):
-        """Weight-space features for constant (and, scalable, SE) terms; QR when all are weights."""
-        cols, P = [], 0
+        """Weight-space features for constant (and, scalable, SE) terms; statistics when all are weights.
+
+        Every weight-space term gets its columns (``b.columns``) and, for a stationary kernel under
+        the scalable solver, its basis; :meth:`_features` evaluates them.  When every term is in
+        weight space the data are reduced block by block to :class:`WeightStatistics` (``stats_``)
+        and the N x P feature matrix is never held whole; otherwise (the exact solver with
+        function-space terms, N <= EXACT_MAX_N) it is kept as ``H_``.
+        """
+        P = 0
         for b in self.blocks:
             if isinstance(b.kernel, ConstantKernel):
-                cols.append(b.regressor[:, None])
                 b.columns, b.basis = slice(P, P + 1), None
                 P += 1
             elif self.solver == "scalable":
@@ -174,18 +321,52 @@ class KernelEstimator:
                     raise ValueError(f"the scalable solver needs a stationary kernel for term {b.name}")
                 ell = b.kernel.length_scale
                 b.basis = HilbertBasis.for_data(self.rho_, ell, accuracy=self.accuracy)
-                cols.append(b.regressor[:, None] * b.basis(self.rho_))
                 b.columns = slice(P, P + b.basis.M)
                 P += b.basis.M
             else:
                 b.columns, b.basis = None, None
-        self.H_ = np.hstack(cols) if cols else np.zeros((self.N_, 0))
-        if self.operator is not None and cols:
-            self.H_ = self._operate(self.H_)
         self.P_ = P
         self.all_weights_ = all(not b.function_space for b in self.blocks)
-        if self.all_weights_:
-            self.R_, self.z_, self.r0_ = _r_factor(self.H_, self.w_)
+        layout = [(b.name, b.basis, b.columns) for b in self.blocks if not b.function_space]
+        if not self.all_weights_ or self.operator is not None:
+            self.H_ = self._features()
+            if self.all_weights_:
+                st = WeightStatistics(P, layout)
+                for i in range(0, self.N_, _CHUNK):
+                    st.update(self.H_[i:i + _CHUNK], self.w_[i:i + _CHUNK])
+                self._use_statistics(st)
+        else:
+            self.H_ = None
+            st = WeightStatistics(P, layout)
+            for i in range(0, self.N_, _CHUNK):
+                rows = slice(i, i + _CHUNK)
+                st.update(self._features(rows), self.w_[rows])
+            self._use_statistics(st)
+
+    def _use_statistics(self, st):
+        self.stats_ = st
+        self.R_, self.z_, self.r0_ = st.R, st.z, st.r0
+
+    def _features(self, rows=slice(None)) -> np.ndarray:
+        """Normalised weight-space feature columns at the fitted samples ``rows`` (operated, if any)."""
+        if self.rho_ is None:
+            raise ValueError("this estimator was fitted from statistics and holds no samples")
+        rho = self.rho_[rows]
+        H = np.empty((rho.size, self.P_))
+        for b in self.blocks:
+            if b.function_space:
+                continue
+            phi = b.regressor[rows]
+            if b.basis is None:
+                H[:, b.columns] = phi[:, None]
+            else:
+                H[:, b.columns] = b.basis(rho)
+                H[:, b.columns] *= phi[:, None]
+        if self.operator is not None:
+            if rows != slice(None):
+                raise ValueError("operated features exist only for all samples at once")
+            H = self._operate(H)
+        return H
 
     def _operate(self, A):
         out = np.asarray(self.operator(A), dtype=float)
@@ -343,6 +524,7 @@ class KernelEstimator:
         """Estimate theta_i(rho) from data (and tune hyperparameters when ``optimize``)."""
         self._setup(rho, regressors, w)
         self._build_features()
+        self.basis_note_ = None
         theta0 = self._theta()
         if self.optimize and self.solver == "exact" and not self.all_weights_:
             # warm start: tune on the reduced-rank likelihood (cheap), then polish on the exact one
@@ -367,14 +549,62 @@ class KernelEstimator:
         self._posterior()
         return self
 
+    def fit_statistics(self, stats: WeightStatistics) -> "KernelEstimator":
+        """Fit from :class:`WeightStatistics` of the raw data instead of the samples.
+
+        ``stats`` must reduce ``[H | w]`` with ``H``'s columns the raw regressors (a constant
+        kernel's term) and ``phi_i * basis(rho)`` (a stationary kernel's term, ``solver="scalable"``),
+        as :meth:`WeightStatistics.from_samples` builds them, and hold the sums of squares of every
+        regressor and of ``w``.  The posterior, the log marginal likelihood and the tuned
+        hyperparameters are those of :meth:`fit` on the samples with the same bases (to round-off);
+        the bases are the statistics', so they cannot be refitted when the length scale moves:
+        ``basis_note_`` then says so.  Prediction works as after :meth:`fit`;
+        ``predict_data``, ``predict_for`` and ``residual_`` need the samples and are not available.
+        """
+        if self.operator is not None:
+            raise ValueError("fit_statistics: apply the operator to the data before reducing them")
+        layout = {name: (basis, sl) for name, basis, sl in stats.layout}
+        if set(layout) != set(self.kernels):
+            raise ValueError(f"statistics of terms {sorted(layout)} do not match kernels {sorted(self.kernels)}")
+        n = int(stats.n)
+        if n < 1:
+            raise ValueError("the statistics hold no samples")
+        missing = [k for k in list(self.kernels) + ["w"] if k not in stats.sum_squares]
+        if missing:
+            raise ValueError(f"the statistics lack the sums of squares of {missing}")
+        self.rho_, self.N_, self.w_, self.H_ = None, n, None, None
+        self.w_scale_ = float(np.sqrt(stats.sum_squares["w"] / n)) or 1.0
+        self.rho_range_ = tuple(stats.rho_range) if stats.rho_range is not None else None
+        self.blocks = []
+        col_scale = np.ones(stats.P)
+        for name, kernel in self.kernels.items():
+            basis, sl = layout[name]
+            if (basis is None) != isinstance(kernel, ConstantKernel):
+                raise ValueError(f"term {name}: a constant kernel needs one raw column, a stationary one a basis")
+            scale = float(np.sqrt(stats.sum_squares[name] / n))
+            if not scale > 0:
+                raise ValueError(f"regressor {name} is identically zero: the data do not excite it")
+            self.blocks.append(_Block(name, kernel, scale, None, basis, sl))
+            col_scale[sl] = scale
+        self.P_, self.all_weights_ = stats.P, True
+        self._use_statistics(stats.scaled(col_scale, self.w_scale_))
+        self.basis_note_ = None
+        theta = self._optimize(self._theta()) if self.optimize else self._theta()
+        self._apply(theta)
+        if self.optimize and self.solver == "scalable" and self.rho_range_ is not None and not self._basis_adequate():
+            self.basis_note_ = "the statistics' basis is not adequate for the tuned length scale"
+        self._posterior()
+        return self
+
     def _basis_adequate(self):
         """The basis suits the tuned length scale: wide and rich enough, and not needlessly large."""
+        rr = np.asarray(self.rho_range_, dtype=float)
         for b in self.blocks:
             if b.basis is None:
                 continue
             ell = b.kernel.length_scale
-            want = HilbertBasis.for_data(self.rho_, ell, accuracy=self.accuracy)
-            if not b.basis.adequate_for(self.rho_, ell, self.accuracy) or b.basis.M > 1.5 * want.M:
+            want = HilbertBasis.for_data(rr, ell, accuracy=self.accuracy)
+            if not b.basis.adequate_for(rr, ell, self.accuracy) or b.basis.M > 1.5 * want.M:
                 return False
         return True
 
@@ -434,8 +664,11 @@ class KernelEstimator:
             f["alpha"] = self.alpha_
             Bi = linalg.cho_solve((f["LB"], False), np.eye(self.P_))
             self.weight_cov_ = sq[:, None] * Bi * sq[None, :]
-        resid = self.w_ - self.predict_data()
-        self.residual_ = resid * self.w_scale_
+
+    @property
+    def residual_(self) -> np.ndarray:
+        """Residual ``w - fitted w`` at the fitted samples, physical units (computed on demand)."""
+        return (self.w_ - self.predict_data()) * self.w_scale_
 
     # --------------------------------------------------------------- predict
     def _block(self, name) -> _Block:
@@ -494,7 +727,8 @@ class KernelEstimator:
         kernels, sn2 = self._unpack(self._theta())
         s, _ = self._prior_weights(kernels, False)
         # (H^T H + sn2 S^-1) a = H^T w, by least squares on the stacked system (no squaring)
-        A = np.vstack([self.H_, np.diag(np.sqrt(sn2 / s))])
+        H = self.H_ if self.H_ is not None else self._features()
+        A = np.vstack([H, np.diag(np.sqrt(sn2 / s))])
         a = np.linalg.lstsq(A, np.concatenate([w, np.zeros(self.P_)]), rcond=None)[0]
         b = self._block(name)
         rho_star = np.atleast_1d(np.asarray(rho_star, dtype=float))
@@ -504,6 +738,10 @@ class KernelEstimator:
     def predict_data(self) -> np.ndarray:
         """Fitted normalised w at the data points."""
         out = np.zeros(self.N_)
+        if self.H_ is None:
+            for i in range(0, self.N_, _CHUNK):
+                out[i:i + _CHUNK] = self._features(slice(i, i + _CHUNK)) @ self.weight_mean_
+            return out
         for b in self.blocks:
             if not b.function_space:
                 out += self.H_[:, b.columns] @ self.weight_mean_[b.columns]
