@@ -30,14 +30,36 @@ class HilbertBasis:
         return np.pi * np.arange(1, self.M + 1) / (2 * self.half_width)
 
     def __call__(self, x, derivative: int = 0) -> np.ndarray:
-        x = np.asarray(x, dtype=float)
+        """``(x.size, M)`` values of ``d^derivative phi_j / dx^derivative`` (zero outside the domain).
+
+        ``sin(j a)`` and ``cos(j a)`` come from one ``sin a, cos a`` pair by the angle-addition
+        recurrence (a rotation per column: its round-off grows like ``j eps``, below 1e-13 for
+        j <= 256), several times faster than evaluating ``M`` sines per sample.
+        """
+        x = np.asarray(x, dtype=float).reshape(-1)
         om = self.frequencies
-        arg = np.outer(x - self.center + self.half_width, om)
-        inside = (np.abs(x - self.center) <= self.half_width)[:, None]
-        scale = 1 / np.sqrt(self.half_width)
+        a = (x - self.center + self.half_width) * om[0]
+        s1, c1 = np.sin(a), np.cos(a)
+        S = np.empty((self.M, x.size))
+        C = np.empty((self.M, x.size))
+        S[0], C[0] = s1, c1
+        tmp = np.empty(x.size)
+        for j in range(1, self.M):
+            np.multiply(S[j - 1], c1, out=S[j])
+            np.multiply(C[j - 1], s1, out=tmp)
+            S[j] += tmp
+            np.multiply(C[j - 1], c1, out=C[j])
+            np.multiply(S[j - 1], s1, out=tmp)
+            C[j] -= tmp
         d = derivative % 4
-        base = [np.sin, np.cos, lambda a: -np.sin(a), lambda a: -np.cos(a)][d](arg)
-        return np.where(inside, scale * om**derivative * base, 0.0)
+        base = (S, C, S, C)[d]
+        sign = (1.0, 1.0, -1.0, -1.0)[d]
+        scale = sign / np.sqrt(self.half_width) * om**derivative
+        out = base.T * scale[None, :]
+        outside = np.abs(x - self.center) > self.half_width
+        if outside.any():
+            out[outside] = 0.0
+        return out
 
     @classmethod
     def for_data(cls, rho, length_scale: float, *, boundary: float = 1.5, accuracy: float = 1.0,

@@ -219,13 +219,20 @@ class _Block:
     name: str
     kernel: Kernel
     scale: float                 # RMS of the raw regressor
-    regressor: np.ndarray        # normalised regressor phi_i / scale
+    raw: np.ndarray | None       # the raw regressor phi_i (the caller's array, not copied)
     basis: HilbertBasis | None = None
     columns: slice | None = None  # columns in the weight-space feature matrix
 
     @property
     def function_space(self) -> bool:
         return self.columns is None
+
+    @property
+    def regressor(self) -> np.ndarray:
+        """Normalised regressor ``phi_i / scale`` (computed on use: no second copy of the data)."""
+        if self.raw is None:
+            raise ValueError("this estimator was fitted from statistics and holds no samples")
+        return self.raw / self.scale
 
 
 @dataclass
@@ -289,7 +296,7 @@ class KernelEstimator:
             w = self._operate(w[:, None])[:, 0]
         self.rho_, self.N_ = rho, w.size
         self.w_scale_ = float(np.sqrt(np.mean(w**2))) or 1.0
-        self.w_ = w / self.w_scale_
+        self.w_raw_ = w
         self.rho_range_ = (float(rho.min()), float(rho.max()))
         self.blocks = []
         for name, kernel in self.kernels.items():
@@ -300,7 +307,7 @@ class KernelEstimator:
             scale = float(np.sqrt(np.mean(seen**2)))
             if not scale > 0:
                 raise ValueError(f"regressor {name} is identically zero: the data do not excite it")
-            self.blocks.append(_Block(name, kernel, scale, phi / scale))
+            self.blocks.append(_Block(name, kernel, scale, phi))
 
     def _build_features(self):
         """Weight-space features for constant (and, scalable, SE) terms; statistics when all are weights.
@@ -332,16 +339,32 @@ class KernelEstimator:
             self.H_ = self._features()
             if self.all_weights_:
                 st = WeightStatistics(P, layout)
+                w = self.w_
                 for i in range(0, self.N_, _CHUNK):
-                    st.update(self.H_[i:i + _CHUNK], self.w_[i:i + _CHUNK])
+                    st.update(self.H_[i:i + _CHUNK], w[i:i + _CHUNK])
                 self._use_statistics(st)
         else:
             self.H_ = None
             st = WeightStatistics(P, layout)
             for i in range(0, self.N_, _CHUNK):
                 rows = slice(i, i + _CHUNK)
-                st.update(self._features(rows), self.w_[rows])
+                st.update(self._features(rows), self.w_raw_[rows] / self.w_scale_)
             self._use_statistics(st)
+
+    @property
+    def w_(self) -> np.ndarray:
+        """Normalised (and operated) data ``w / rms(w)`` (computed on use)."""
+        if self.w_raw_ is None:
+            raise ValueError("this estimator was fitted from statistics and holds no samples")
+        return self.w_raw_ / self.w_scale_
+
+    def _attach_samples(self, rho, regressors: dict, w) -> None:
+        """Give an estimator fitted from statistics its samples (references, not copies), for
+        ``predict_data``, ``predict_for`` and ``residual_``."""
+        self.rho_ = np.asarray(rho, dtype=float)
+        self.w_raw_ = np.asarray(w, dtype=float)
+        for b in self.blocks:
+            b.raw = np.asarray(regressors[b.name], dtype=float)
 
     def _use_statistics(self, st):
         self.stats_ = st
@@ -349,14 +372,14 @@ class KernelEstimator:
 
     def _features(self, rows=slice(None)) -> np.ndarray:
         """Normalised weight-space feature columns at the fitted samples ``rows`` (operated, if any)."""
-        if self.rho_ is None:
+        if self.rho_ is None or any(b.raw is None for b in self.blocks):
             raise ValueError("this estimator was fitted from statistics and holds no samples")
         rho = self.rho_[rows]
         H = np.empty((rho.size, self.P_))
         for b in self.blocks:
             if b.function_space:
                 continue
-            phi = b.regressor[rows]
+            phi = b.raw[rows] / b.scale
             if b.basis is None:
                 H[:, b.columns] = phi[:, None]
             else:
@@ -572,7 +595,7 @@ class KernelEstimator:
         missing = [k for k in list(self.kernels) + ["w"] if k not in stats.sum_squares]
         if missing:
             raise ValueError(f"the statistics lack the sums of squares of {missing}")
-        self.rho_, self.N_, self.w_, self.H_ = None, n, None, None
+        self.rho_, self.N_, self.w_raw_, self.H_ = None, n, None, None
         self.w_scale_ = float(np.sqrt(stats.sum_squares["w"] / n)) or 1.0
         self.rho_range_ = tuple(stats.rho_range) if stats.rho_range is not None else None
         self.blocks = []
@@ -784,6 +807,8 @@ class LengthScaleMixture:
     log_marginal_likelihoods: np.ndarray
     weights: np.ndarray
     components: list = field(repr=False)
+    bases: list = field(default_factory=list, repr=False)   # the Hilbert bases that served the grid
+    capped: bool = False     # a grid length scale wanted more basis functions than GRID_MAX_BASIS
 
     def _active(self):
         return [(wk, c) for wk, c in zip(self.weights, self.components) if wk > 1e-12]
@@ -809,8 +834,42 @@ class LengthScaleMixture:
         return float(1 / np.sum(self.weights**2))
 
 
+GRID_MAX_BASIS = 256
+"""Largest number of basis functions of one shared basis of :func:`integrate_length_scale`."""
+
+
+def _length_scale_groups(rho_range, ells, accuracy: float, cap: int = GRID_MAX_BASIS):
+    """Split a sorted length-scale grid into runs that one Hilbert basis serves.
+
+    The Laplacian eigenfunctions of a domain do not depend on the length scale: a basis whose domain
+    is as wide as the rule of :meth:`HilbertBasis.for_data` asks for the run's largest length scale
+    serves every length scale ``l`` of the run with its first ``M(l) = ceil(1.75 accuracy L / l) + 2``
+    functions (``L`` the half width: the rule's frequency cut-off ``pi M / 2L``, in a domain at
+    least as wide as the rule's).  A run grows while its smallest length scale needs at most ``cap``
+    functions.  Returns ``[(indices, basis, [M(l) per index])]`` and whether a length scale needed
+    more than ``cap`` functions (it then gets ``cap``, as :meth:`HilbertBasis.for_data` would give it).
+    """
+    rr = np.asarray(rho_range, dtype=float)
+    own = [HilbertBasis.for_data(rr, float(l), accuracy=accuracy, max_M=10**6) for l in ells]
+
+    def need(l, L):
+        return int(np.ceil(accuracy * 1.75 * L / l)) + 2
+
+    groups, capped, i = [], False, 0
+    while i < len(ells):
+        j = i
+        while j + 1 < len(ells) and need(ells[i], own[j + 1].half_width) <= cap:
+            j += 1
+        L = own[j].half_width
+        Ms = [int(np.clip(need(ells[k], L), 8, cap)) for k in range(i, j + 1)]
+        capped |= need(ells[i], L) > cap
+        groups.append((list(range(i, j + 1)), HilbertBasis(own[j].center, L, max(Ms)), Ms))
+        i = j + 1
+    return groups, capped
+
+
 def integrate_length_scale(estimator: KernelEstimator, rho, regressors: dict, w, term: str,
-                           n_grid: int = 25) -> LengthScaleMixture:
+                           n_grid: int = 25, one_pass: bool = True) -> LengthScaleMixture:
     """Integrate the length scale of ``term``'s squared-exponential kernel out of the posterior.
 
     The marginal-likelihood ("empirical Bayes") estimate plugs in the single most likely
@@ -822,6 +881,13 @@ def integrate_length_scale(estimator: KernelEstimator, rho, regressors: dict, w,
     hyperparameters are re-tuned by marginal likelihood (a profile, starting from
     ``estimator``'s), and the posteriors are mixed with weights proportional to the
     marginal likelihoods.  ``estimator`` must be fitted; ``rho, regressors, w`` are its data.
+
+    With ``one_pass`` (the default; scalable solver, no operator) the data are read once per
+    shared basis (:func:`_length_scale_groups`: a few bases serve the whole grid) and reduced to
+    :class:`WeightStatistics`; every grid point and every optimiser step is then algebra in the
+    basis size, independent of N.  ``one_pass=False`` refits on the samples at every grid point
+    (the former method, kept for comparison).  The mixture's ``bases`` and ``capped`` say which
+    bases served the grid and whether a length scale wanted more than ``GRID_MAX_BASIS`` functions.
     """
     kernels = {b.name: b.kernel for b in estimator.blocks}
     if term not in kernels or not isinstance(kernels[term], SquaredExponential):
@@ -831,17 +897,38 @@ def integrate_length_scale(estimator: KernelEstimator, rho, regressors: dict, w,
     k0 = kernels[term]
     lo, hi = k0.length_scale_bounds
     ells = np.exp(np.linspace(np.log(lo), np.log(hi), int(n_grid)))
-    comps, lml = [], []
-    for ell in ells:
+
+    def estimator_for(ell):
         ks = dict(kernels)
         ks[term] = SquaredExponential(k0.variance, float(ell), k0.variance_bounds, (float(ell), float(ell)))
-        est = KernelEstimator(ks, estimator.noise_variance, estimator.noise_variance_bounds,
-                              solver=estimator.solver, n_restarts=0, random_state=estimator.random_state,
-                              accuracy=estimator.accuracy, polish_iterations=estimator.polish_iterations,
-                              operator=estimator.operator)
-        est.fit(rho, regressors, w)
-        comps.append(est)
-        lml.append(est.log_marginal_likelihood_value_)
-    lml = np.array(lml)
+        return KernelEstimator(ks, estimator.noise_variance, estimator.noise_variance_bounds,
+                               solver=estimator.solver, n_restarts=0, random_state=estimator.random_state,
+                               accuracy=estimator.accuracy, polish_iterations=estimator.polish_iterations,
+                               operator=estimator.operator)
+
+    comps, lml, bases, capped = [None] * ells.size, np.zeros(ells.size), [], False
+    if one_pass and estimator.solver == "scalable" and estimator.operator is None:
+        groups, capped = _length_scale_groups(estimator.rho_range_, ells, estimator.accuracy)
+        for idx, basis, Ms in groups:
+            bases.append(basis)
+            st = WeightStatistics.from_samples(
+                rho, regressors, w, {b.name: (basis if b.name == term else b.basis) for b in estimator.blocks})
+            for k, M in zip(idx, Ms):
+                cols, layout, P = [], [], 0
+                for name, bs, sl in st.layout:
+                    m = M if name == term else sl.stop - sl.start
+                    cols.append(np.arange(sl.start, sl.start + m))
+                    layout.append((name, HilbertBasis(bs.center, bs.half_width, m) if name == term else bs,
+                                   slice(P, P + m)))
+                    P += m
+                est = estimator_for(ells[k]).fit_statistics(st.subset(np.concatenate(cols), layout))
+                est._attach_samples(rho, regressors, w)
+                comps[k], lml[k] = est, est.log_marginal_likelihood_value_
+    else:
+        for k, ell in enumerate(ells):
+            est = estimator_for(ell).fit(rho, regressors, w)
+            comps[k], lml[k] = est, est.log_marginal_likelihood_value_
+            if est._block(term).basis is not None:
+                bases.append(est._block(term).basis)
     wts = np.exp(lml - lml.max())
-    return LengthScaleMixture(term, ells, lml, wts / wts.sum(), comps)
+    return LengthScaleMixture(term, ells, lml, wts / wts.sum(), comps, bases=bases, capped=bool(capped))

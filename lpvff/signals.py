@@ -15,7 +15,6 @@ before it is differentiated).
 from __future__ import annotations
 
 import numpy as np
-from scipy import signal
 
 
 def sample_time(t) -> float:
@@ -47,6 +46,9 @@ def lowpass(t, x, cutoff: float | None, order: int = 4) -> np.ndarray:
     fs = 1 / sample_time(t)
     if not 0 < cutoff < fs / 2:
         raise ValueError(f"cutoff {cutoff:g} Hz must lie between 0 and the Nyquist frequency {fs / 2:g} Hz")
+    # scipy.signal takes about 1 s to import: only the commands that filter pay for it
+    from scipy import signal
+
     sos = signal.butter(order, cutoff, fs=fs, output="sos")
     return signal.sosfiltfilt(sos, x)
 
