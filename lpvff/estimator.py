@@ -44,6 +44,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from scipy import linalg, optimize
+from scipy.linalg import lapack
 
 from .errors import SolverError
 from .basis import HilbertBasis
@@ -52,7 +53,7 @@ from .kernels import ConstantKernel, Kernel, SquaredExponential
 EXACT_MAX_N = 20000
 """Largest record the exact solver accepts (its Gram matrix alone is 8 N^2 bytes)."""
 
-_CHUNK = 16384
+_CHUNK = 4096
 """Rows of the feature matrix evaluated and reduced at a time (weight-space fits)."""
 
 
@@ -103,11 +104,15 @@ class WeightStatistics:
                              f"got {H_block.shape} and {w_block.shape}")
         if w_block.size == 0:
             return self
-        A = np.empty((self._Ra.shape[0] + w_block.size, self.P + 1))
-        A[:self._Ra.shape[0]] = self._Ra
-        A[self._Ra.shape[0]:, :self.P] = H_block
-        A[self._Ra.shape[0]:, self.P] = w_block
-        self._Ra = linalg.qr(A, mode="r", check_finite=False)[0][:self.P + 1]
+        k = self._Ra.shape[0]
+        A = np.empty((k + w_block.size, self.P + 1), order="F")     # LAPACK's layout: no copy
+        A[:k] = self._Ra
+        A[k:, :self.P] = H_block
+        A[k:, self.P] = w_block
+        qr, _, _, info = lapack.dgeqrf(A, overwrite_a=1)
+        if info != 0:
+            raise SolverError(f"QR of the data failed (LAPACK dgeqrf info {info})")
+        self._Ra = np.triu(qr[:self.P + 1])
         self.n += w_block.size
         return self
 
@@ -178,7 +183,7 @@ class WeightStatistics:
         return out
 
     @classmethod
-    def from_samples(cls, rho, regressors: dict, w, bases: dict, chunk: int = 65536) -> "WeightStatistics":
+    def from_samples(cls, rho, regressors: dict, w, bases: dict, chunk: int = 4096) -> "WeightStatistics":
         """Reduce samples block by block: each term's columns are ``phi`` (``bases[term]`` None) or
         ``phi * basis(rho)``.  The arrays may be memory-mapped (``np.load(..., mmap_mode="r")``): only
         ``chunk`` rows are in memory at a time."""
@@ -189,7 +194,7 @@ class WeightStatistics:
             P += m
         st = cls(P, layout)
         N = len(w)
-        H = np.empty((min(chunk, N), P))
+        H = np.empty((min(chunk, N), P), order="F")
         for i in range(0, N, chunk):
             r = np.asarray(rho[i:i + chunk], dtype=float)
             m = r.size
@@ -375,7 +380,7 @@ class KernelEstimator:
         if self.rho_ is None or any(b.raw is None for b in self.blocks):
             raise ValueError("this estimator was fitted from statistics and holds no samples")
         rho = self.rho_[rows]
-        H = np.empty((rho.size, self.P_))
+        H = np.empty((rho.size, self.P_), order="F")
         for b in self.blocks:
             if b.function_space:
                 continue
