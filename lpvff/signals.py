@@ -26,16 +26,33 @@ def double_integral(t, u) -> np.ndarray:
     """``w(t_k) = int_0^t_k int_0^s u`` with ``w(t_0) = w'(t_0) = 0`` (fourth order for smooth u)."""
     u = np.asarray(u, dtype=float)
     Ts = sample_time(t)
+    c = Ts**2 / 12
+    # in place, in the order of  wd = integral(u) - c (du - du[0]),  w = integral(wd) - c (u - u[0])
     du = np.gradient(u, Ts, edge_order=2)
-    wd = integral(t, u) - Ts**2 / 12 * (du - du[0])
-    return integral(t, wd) - Ts**2 / 12 * (u - u[0])
+    du -= du[0]
+    du *= c
+    wd = integral(t, u)
+    wd -= du
+    w = integral(t, wd)
+    del wd
+    np.subtract(u, u[0], out=du)
+    du *= c
+    w -= du
+    return w
 
 
 def integral(t, y) -> np.ndarray:
     """Cumulative trapezoidal integral ``int_0^t y`` starting at zero."""
     y = np.asarray(y, dtype=float)
     Ts = sample_time(t)
-    return np.concatenate([[0.0], np.cumsum(Ts * (y[:-1] + y[1:]) / 2)])
+    out = np.empty(y.size)
+    out[0] = 0.0
+    step = out[1:]                       # Ts (y_k + y_k+1) / 2, in place, then its running sum
+    np.add(y[:-1], y[1:], out=step)
+    np.multiply(Ts, step, out=step)
+    step /= 2
+    np.cumsum(step, out=step)
+    return out
 
 
 def lowpass(t, x, cutoff: float | None, order: int = 4) -> np.ndarray:
@@ -67,7 +84,11 @@ def second_derivative(t, x) -> np.ndarray:
     x = np.asarray(x, dtype=float)
     Ts = sample_time(t)
     d2 = np.empty_like(x)
-    d2[1:-1] = (x[2:] - 2 * x[1:-1] + x[:-2]) / Ts**2
+    inner = d2[1:-1]                     # (x_k+1 - 2 x_k + x_k-1) / Ts^2, in place
+    np.multiply(2, x[1:-1], out=inner)
+    np.subtract(x[2:], inner, out=inner)
+    inner += x[:-2]
+    inner /= Ts**2
     d2[0] = (2 * x[0] - 5 * x[1] + 4 * x[2] - x[3]) / Ts**2
     d2[-1] = (2 * x[-1] - 5 * x[-2] + 4 * x[-3] - x[-4]) / Ts**2
     return d2
