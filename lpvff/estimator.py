@@ -842,6 +842,10 @@ class LengthScaleMixture:
 GRID_MAX_BASIS = 256
 """Largest number of basis functions of one shared basis of :func:`integrate_length_scale`."""
 
+GRID_CHEAP_BASIS = 64
+"""A grid point may use up to this many functions of a shared basis (or 1.5 times its own rule's
+number, if more): the optimiser's steps cost O(M^3), so a shared basis must not make them much dearer."""
+
 
 def _length_scale_groups(rho_range, ells, accuracy: float, cap: int = GRID_MAX_BASIS):
     """Split a sorted length-scale grid into runs that one Hilbert basis serves.
@@ -850,8 +854,10 @@ def _length_scale_groups(rho_range, ells, accuracy: float, cap: int = GRID_MAX_B
     is as wide as the rule of :meth:`HilbertBasis.for_data` asks for the run's largest length scale
     serves every length scale ``l`` of the run with its first ``M(l) = ceil(1.75 accuracy L / l) + 2``
     functions (``L`` the half width: the rule's frequency cut-off ``pi M / 2L``, in a domain at
-    least as wide as the rule's).  A run grows while its smallest length scale needs at most ``cap``
-    functions.  Returns ``[(indices, basis, [M(l) per index])]`` and whether a length scale needed
+    least as wide as the rule's).  Where the rule's domain does not depend on ``l`` (short length
+    scales) this is exactly the rule's basis; where it grows with ``l`` a wider domain needs more
+    functions, so a run grows only while its smallest length scale needs at most
+    ``max(GRID_CHEAP_BASIS, 1.5 M_rule)`` functions, and never more than ``cap``.  Returns ``[(indices, basis, [M(l) per index])]`` and whether a length scale needed
     more than ``cap`` functions (it then gets ``cap``, as :meth:`HilbertBasis.for_data` would give it).
     """
     rr = np.asarray(rho_range, dtype=float)
@@ -863,7 +869,8 @@ def _length_scale_groups(rho_range, ells, accuracy: float, cap: int = GRID_MAX_B
     groups, capped, i = [], False, 0
     while i < len(ells):
         j = i
-        while j + 1 < len(ells) and need(ells[i], own[j + 1].half_width) <= cap:
+        allowed = min(cap, max(GRID_CHEAP_BASIS, int(1.5 * own[i].M)))
+        while j + 1 < len(ells) and need(ells[i], own[j + 1].half_width) <= allowed:
             j += 1
         L = own[j].half_width
         Ms = [int(np.clip(need(ells[k], L), 8, cap)) for k in range(i, j + 1)]
