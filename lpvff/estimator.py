@@ -852,9 +852,9 @@ def _length_scale_groups(rho_range, ells, accuracy: float, cap: int = GRID_MAX_B
 
     The Laplacian eigenfunctions of a domain do not depend on the length scale: a basis whose domain
     is as wide as the rule of :meth:`HilbertBasis.for_data` asks for the run's largest length scale
-    serves every length scale ``l`` of the run with its first ``M(l) = ceil(1.75 accuracy L / l) + 2``
-    functions (``L`` the half width: the rule's frequency cut-off ``pi M / 2L``, in a domain at
-    least as wide as the rule's).  Where the rule's domain does not depend on ``l`` (short length
+    serves every length scale ``l`` of the run with its first ``M(l) = ceil(M_rule(l) L / L_rule(l))``
+    functions (``L`` the half width: at least the rule's frequency cut-off ``pi M / 2L``, in a domain
+    at least as wide as the rule's).  Where the rule's domain does not depend on ``l`` (short length
     scales) this is exactly the rule's basis; where it grows with ``l`` a wider domain needs more
     functions, so a run grows only while its smallest length scale needs at most
     ``max(GRID_CHEAP_BASIS, 1.5 M_rule)`` functions, and never more than ``cap``.  Returns ``[(indices, basis, [M(l) per index])]`` and whether a length scale needed
@@ -863,18 +863,18 @@ def _length_scale_groups(rho_range, ells, accuracy: float, cap: int = GRID_MAX_B
     rr = np.asarray(rho_range, dtype=float)
     own = [HilbertBasis.for_data(rr, float(l), accuracy=accuracy, max_M=10**6) for l in ells]
 
-    def need(l, L):
-        return int(np.ceil(accuracy * 1.75 * L / l)) + 2
+    def need(k, L):      # the rule's functions of length scale k, stretched to the half width L
+        return int(np.ceil(own[k].M * L / own[k].half_width * (1 - 1e-12)))
 
     groups, capped, i = [], False, 0
     while i < len(ells):
         j = i
         allowed = min(cap, max(GRID_CHEAP_BASIS, int(1.5 * own[i].M)))
-        while j + 1 < len(ells) and need(ells[i], own[j + 1].half_width) <= allowed:
+        while j + 1 < len(ells) and need(i, own[j + 1].half_width) <= allowed:
             j += 1
         L = own[j].half_width
-        Ms = [int(np.clip(need(ells[k], L), 8, cap)) for k in range(i, j + 1)]
-        capped |= need(ells[i], L) > cap
+        Ms = [int(np.clip(need(k, L), 8, cap)) for k in range(i, j + 1)]
+        capped |= need(i, L) > cap
         groups.append((list(range(i, j + 1)), HilbertBasis(own[j].center, L, max(Ms)), Ms))
         i = j + 1
     return groups, capped

@@ -141,3 +141,48 @@ def test_fit_statistics_refuses_a_mismatched_layout():
         KernelEstimator(kernels(), solver="scalable").fit_statistics(st)
     with pytest.raises(ValueError, match="do not match"):
         KernelEstimator({"a": ConstantKernel()}, solver="scalable").fit_statistics(st)
+
+
+def test_length_scale_groups_serve_every_grid_point_at_least_as_well_as_its_own_basis():
+    """Each grid point's share of a basis: a domain at least as wide as its own rule's and a frequency
+    cut-off at least as high, so the reduced-rank error is no larger than with its own basis."""
+    from lpvff.estimator import GRID_MAX_BASIS, _length_scale_groups
+
+    rr = (0.2, 0.8)
+    ells = np.exp(np.linspace(np.log(0.012), np.log(12.0), 13))
+    groups, capped = _length_scale_groups(rr, ells, accuracy=2.0)
+    assert not capped
+    assert sorted(k for idx, _, _ in groups for k in idx) == list(range(13))
+    assert len(groups) < 13 / 2                      # far fewer passes over the data than grid points
+    for idx, basis, Ms in groups:
+        assert basis.M <= GRID_MAX_BASIS and max(Ms) == basis.M
+        for k, M in zip(idx, Ms):
+            own = HilbertBasis.for_data(np.array(rr), ells[k], accuracy=2.0)
+            assert basis.half_width >= own.half_width * (1 - 1e-12)
+            assert np.pi * M / (2 * basis.half_width) >= own.frequencies[-1] * (1 - 1e-12)
+    # where the rule's domain does not depend on l (short length scales) the share is the rule's basis
+    idx, basis, Ms = groups[0]
+    own0 = HilbertBasis.for_data(np.array(rr), ells[0], accuracy=2.0)
+    assert basis.half_width == own0.half_width and Ms[0] == own0.M
+    # a length scale far below the data's detail needs more than the cap: said so
+    _, capped = _length_scale_groups(rr, np.array([1e-4, 1e-3]), accuracy=2.0)
+    assert capped
+
+
+def test_one_pass_mixture_equals_the_per_grid_point_refit():
+    from lpvff.estimator import integrate_length_scale
+
+    rho, reg, w = problem(N=2000, noise=0.2)
+    est = KernelEstimator(kernels(), noise_variance=1e-2, solver="scalable", n_restarts=0).fit(rho, reg, w)
+    old = integrate_length_scale(est, rho, reg, w, "s", n_grid=9, one_pass=False)
+    new = integrate_length_scale(est, rho, reg, w, "s", n_grid=9)
+    assert len(new.bases) < 9
+    # the same evidence at every grid point (the bases differ only where the shared one is richer)
+    np.testing.assert_allclose(new.log_marginal_likelihoods, old.log_marginal_likelihoods, rtol=0, atol=0.05)
+    np.testing.assert_allclose(new.weights, old.weights, atol=0.01)
+    m_old, s_old = old.predict("s", GRID, return_std=True)
+    m_new, s_new = new.predict("s", GRID, return_std=True)
+    np.testing.assert_allclose(m_new, m_old, atol=1e-3 * np.max(np.abs(m_old)))
+    np.testing.assert_allclose(s_new, s_old, rtol=1e-2)
+    # the components hold their samples: the smoother applied to the data is the posterior mean
+    np.testing.assert_allclose(new.predict_for(w, "s", GRID), m_new, rtol=1e-6, atol=1e-9)
