@@ -44,6 +44,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from scipy import linalg, optimize
+from scipy.linalg import lapack
 
 from . import functions
 from .basis import HilbertBasis
@@ -54,22 +55,167 @@ from .kernels import ConstantKernel, Kernel, SquaredExponential
 EXACT_MAX_N = 20000
 """Largest record the exact solver accepts (its Gram matrix alone is 8 N^2 bytes)."""
 
+_CHUNK = 4096
+"""Rows of the feature matrix evaluated and reduced at a time (weight-space fits)."""
+
 
 def _r_factor(H: np.ndarray, w: np.ndarray, chunk: int = 8192):
     """``R``, ``Q^T w`` and ``||w - Q Q^T w||^2`` of ``H = Q R`` without forming Q.
 
-    A blocked ("tall-skinny") QR of ``[H | w]``: QR of each block of rows, then of
-    the stacked triangular factors; memory stays O(chunk P + P^2).
+    A blocked ("tall-skinny") QR of ``[H | w]`` (:class:`WeightStatistics`, block by block);
+    memory stays O(chunk P + P^2).
     """
-    N, P = H.shape
-    parts = []
-    for i in range(0, N, chunk):
-        A = np.column_stack([H[i:i + chunk], w[i:i + chunk]])
-        parts.append(linalg.qr(A, mode="r", check_finite=False)[0][:P + 1])
-    Ra = linalg.qr(np.vstack(parts), mode="r", check_finite=False)[0]
-    K = min(P, Ra.shape[0])
-    r0 = float(Ra[P, P] ** 2) if Ra.shape[0] > P else 0.0
-    return Ra[:K, :P], Ra[:K, P], r0
+    st = WeightStatistics(H.shape[1])
+    for i in range(0, H.shape[0], chunk):
+        st.update(H[i:i + chunk], w[i:i + chunk])
+    return st.R, st.z, st.r0
+
+
+class WeightStatistics:
+    """Sufficient statistics of a weight-space fit ``w = H a + e``: what the likelihood needs of the data.
+
+    With ``[H | w] = Q [R z; 0 rho]`` (a QR factorisation), ``||w - H a||^2 = ||z - R a||^2 + r0``
+    with ``r0 = ||w - Q Q^T w||^2``: the triangular ``R`` (K x P, K = min(n, P)), ``z = Q^T w``, ``r0``
+    and the number of samples ``n`` fix the posterior and the marginal likelihood of every
+    Gaussian prior on ``a``.  The statistics are built block by block (:meth:`update`: a QR of the
+    running factor stacked on the new rows), so a record larger than memory can be reduced from
+    disk; two reductions of disjoint rows combine with :meth:`merge` (the order of the rows does
+    not matter).  :meth:`subset` gives the statistics of a subset of the columns without the data.
+
+    ``layout`` names the columns: ``(term, basis, slice)`` triples (``basis`` a
+    :class:`~lpvff.basis.HilbertBasis` or None for a single column), and ``sum_squares`` holds
+    ``sum phi_i^2`` of each term's regressor and ``sum w^2`` (key ``"w"``), which the estimator
+    uses for its internal normalisation; ``rho_range`` is the range of the scheduling variable seen.
+    """
+
+    def __init__(self, P: int, layout=(), sum_squares=None, rho_range=None):
+        self.P = int(P)
+        self.layout = tuple(layout)
+        self.sum_squares = dict(sum_squares or {})
+        self.rho_range = rho_range
+        self.n = 0
+        self._Ra = np.zeros((0, self.P + 1))
+
+    # ------------------------------------------------------------ building
+    def update(self, H_block, w_block) -> "WeightStatistics":
+        """Add rows: ``H_block`` (m, P) and ``w_block`` (m,)."""
+        H_block = np.asarray(H_block, dtype=float)
+        w_block = np.asarray(w_block, dtype=float).reshape(-1)
+        if H_block.ndim != 2 or H_block.shape != (w_block.size, self.P):
+            raise ValueError(f"update needs H_block of shape (m, {self.P}) and w_block of shape (m,), "
+                             f"got {H_block.shape} and {w_block.shape}")
+        if w_block.size == 0:
+            return self
+        k = self._Ra.shape[0]
+        A = np.empty((k + w_block.size, self.P + 1), order="F")     # LAPACK's layout: no copy
+        A[:k] = self._Ra
+        A[k:, :self.P] = H_block
+        A[k:, self.P] = w_block
+        qr, _, _, info = lapack.dgeqrf(A, overwrite_a=1)
+        if info != 0:
+            raise SolverError(f"QR of the data failed (LAPACK dgeqrf info {info})")
+        self._Ra = np.triu(qr[:self.P + 1])
+        self.n += w_block.size
+        return self
+
+    def add_sum_squares(self, name: str, x) -> None:
+        x = np.asarray(x, dtype=float)
+        self.sum_squares[name] = self.sum_squares.get(name, 0.0) + float(x @ x)
+
+    def add_rho(self, rho) -> None:
+        lo, hi = float(np.min(rho)), float(np.max(rho))
+        self.rho_range = (lo, hi) if self.rho_range is None else (min(lo, self.rho_range[0]),
+                                                                   max(hi, self.rho_range[1]))
+
+    def merge(self, other: "WeightStatistics") -> "WeightStatistics":
+        """The statistics of both sets of rows (same columns): what a parallel reduction combines."""
+        if other.P != self.P:
+            raise ValueError(f"cannot merge statistics of {other.P} and {self.P} columns")
+        out = WeightStatistics(self.P, self.layout, self.sum_squares, self.rho_range)
+        for k, v in other.sum_squares.items():
+            out.sum_squares[k] = out.sum_squares.get(k, 0.0) + v
+        if other.rho_range is not None:
+            out.add_rho(other.rho_range)
+        out._Ra, out.n = self._Ra, self.n
+        if other._Ra.shape[0]:
+            out.update(other._Ra[:, :self.P], other._Ra[:, self.P])
+            out.n = self.n + other.n
+        return out
+
+    # ------------------------------------------------------------ reading
+    @property
+    def K(self) -> int:
+        return min(self._Ra.shape[0], self.P)
+
+    @property
+    def R(self) -> np.ndarray:
+        return self._Ra[:self.K, :self.P]
+
+    @property
+    def z(self) -> np.ndarray:
+        return self._Ra[:self.K, self.P]
+
+    @property
+    def r0(self) -> float:
+        return float(self._Ra[self.P, self.P] ** 2) if self._Ra.shape[0] > self.P else 0.0
+
+    def subset(self, columns, layout=()) -> "WeightStatistics":
+        """Statistics of the columns ``columns`` (indices) of H alone: QR of ``[R[:, S] | z]``, plus r0."""
+        cols = np.asarray(columns, dtype=int).reshape(-1)
+        out = WeightStatistics(cols.size, layout, self.sum_squares, self.rho_range)
+        A = np.column_stack([self.R[:, cols], self.z])
+        Ra = linalg.qr(A, mode="r", check_finite=False)[0] if A.shape[0] else A
+        Ra = Ra[:cols.size + 1]
+        extra = self.r0
+        if Ra.shape[0] > cols.size:
+            extra += float(Ra[cols.size, cols.size] ** 2)
+            Ra = Ra.copy()
+            Ra[cols.size, cols.size] = np.sqrt(extra)
+        elif extra > 0:
+            Ra = np.vstack([Ra, np.zeros((1, cols.size + 1))])
+            Ra[-1, -1] = np.sqrt(extra)
+        out._Ra, out.n = Ra, self.n
+        return out
+
+    def scaled(self, column_scale, w_scale: float) -> "WeightStatistics":
+        """Statistics of ``[H diag(1/column_scale) | w / w_scale]`` (column scaling keeps R triangular)."""
+        out = WeightStatistics(self.P, self.layout, self.sum_squares, self.rho_range)
+        d = np.concatenate([1 / np.asarray(column_scale, dtype=float), [1 / w_scale]])
+        out._Ra, out.n = self._Ra * d[None, :], self.n
+        return out
+
+    @classmethod
+    def from_samples(cls, rho, regressors: dict, w, bases: dict, chunk: int = 4096) -> "WeightStatistics":
+        """Reduce samples block by block: each term's columns are ``phi`` (``bases[term]`` None) or
+        ``phi * basis(rho)``.  The arrays may be memory-mapped (``np.load(..., mmap_mode="r")``): only
+        ``chunk`` rows are in memory at a time."""
+        layout, P = [], 0
+        for name, basis in bases.items():
+            m = 1 if basis is None else basis.M
+            layout.append((name, basis, slice(P, P + m)))
+            P += m
+        st = cls(P, layout)
+        N = len(w)
+        H = np.empty((min(chunk, N), P), order="F")
+        for i in range(0, N, chunk):
+            r = np.asarray(rho[i:i + chunk], dtype=float)
+            m = r.size
+            wb = np.asarray(w[i:i + chunk], dtype=float)
+            for name, basis, sl in layout:
+                phi = np.asarray(regressors[name][i:i + chunk], dtype=float)
+                st.add_sum_squares(name, phi)
+                if basis is None:
+                    H[:m, sl] = phi[:, None]
+                else:
+                    H[:m, sl] = basis(r)
+                    H[:m, sl] *= phi[:, None]
+            st.add_sum_squares("w", wb)
+            st.add_rho(r)
+            st.update(H[:m], wb)
+        return st
+
+    def __repr__(self):
+        return f"WeightStatistics(n={self.n}, P={self.P}, r0={self.r0:.4g})"
 
 
 # ---------------------------------------------------------------------- the estimator
@@ -80,13 +226,20 @@ class _Block:
     name: str
     kernel: Kernel
     scale: float                 # RMS of the raw regressor
-    regressor: np.ndarray        # normalised regressor phi_i / scale
+    raw: np.ndarray | None       # the raw regressor phi_i (the caller's array, not copied)
     basis: HilbertBasis | None = None
     columns: slice | None = None  # columns in the weight-space feature matrix
 
     @property
     def function_space(self) -> bool:
         return self.columns is None
+
+    @property
+    def regressor(self) -> np.ndarray:
+        """Normalised regressor ``phi_i / scale`` (computed on use: no second copy of the data)."""
+        if self.raw is None:
+            raise ValueError("this estimator was fitted from statistics and holds no samples")
+        return self.raw / self.scale
 
 
 @dataclass
@@ -150,7 +303,7 @@ class KernelEstimator:
             w = self._operate(w[:, None])[:, 0]
         self.rho_, self.N_ = rho, w.size
         self.w_scale_ = float(np.sqrt(np.mean(w**2))) or 1.0
-        self.w_ = w / self.w_scale_
+        self.w_raw_ = w
         self.rho_range_ = (float(rho.min()), float(rho.max()))
         self.blocks = []
         for name, kernel in self.kernels.items():
@@ -161,14 +314,20 @@ class KernelEstimator:
             scale = float(np.sqrt(np.mean(seen**2)))
             if not scale > 0:
                 raise ValueError(f"regressor {name} is identically zero: the data do not excite it")
-            self.blocks.append(_Block(name, kernel, scale, phi / scale))
+            self.blocks.append(_Block(name, kernel, scale, phi))
 
     def _build_features(self):
-        """Weight-space features for constant (and, scalable, SE) terms; QR when all are weights."""
-        cols, P = [], 0
+        """Weight-space features for constant (and, scalable, SE) terms; statistics when all are weights.
+
+        Every weight-space term gets its columns (``b.columns``) and, for a stationary kernel under
+        the scalable solver, its basis; :meth:`_features` evaluates them.  When every term is in
+        weight space the data are reduced block by block to :class:`WeightStatistics` (``stats_``)
+        and the N x P feature matrix is never held whole; otherwise (the exact solver with
+        function-space terms, N <= EXACT_MAX_N) it is kept as ``H_``.
+        """
+        P = 0
         for b in self.blocks:
             if isinstance(b.kernel, ConstantKernel):
-                cols.append(b.regressor[:, None])
                 b.columns, b.basis = slice(P, P + 1), None
                 P += 1
             elif self.solver == "scalable":
@@ -176,18 +335,68 @@ class KernelEstimator:
                     raise ValueError(f"the scalable solver needs a stationary kernel for term {b.name}")
                 ell = b.kernel.length_scale
                 b.basis = HilbertBasis.for_data(self.rho_, ell, accuracy=self.accuracy)
-                cols.append(b.regressor[:, None] * b.basis(self.rho_))
                 b.columns = slice(P, P + b.basis.M)
                 P += b.basis.M
             else:
                 b.columns, b.basis = None, None
-        self.H_ = np.hstack(cols) if cols else np.zeros((self.N_, 0))
-        if self.operator is not None and cols:
-            self.H_ = self._operate(self.H_)
         self.P_ = P
         self.all_weights_ = all(not b.function_space for b in self.blocks)
-        if self.all_weights_:
-            self.R_, self.z_, self.r0_ = _r_factor(self.H_, self.w_)
+        layout = [(b.name, b.basis, b.columns) for b in self.blocks if not b.function_space]
+        if not self.all_weights_ or self.operator is not None:
+            self.H_ = self._features()
+            if self.all_weights_:
+                st = WeightStatistics(P, layout)
+                w = self.w_
+                for i in range(0, self.N_, _CHUNK):
+                    st.update(self.H_[i:i + _CHUNK], w[i:i + _CHUNK])
+                self._use_statistics(st)
+        else:
+            self.H_ = None
+            st = WeightStatistics(P, layout)
+            for i in range(0, self.N_, _CHUNK):
+                rows = slice(i, i + _CHUNK)
+                st.update(self._features(rows), self.w_raw_[rows] / self.w_scale_)
+            self._use_statistics(st)
+
+    @property
+    def w_(self) -> np.ndarray:
+        """Normalised (and operated) data ``w / rms(w)`` (computed on use)."""
+        if self.w_raw_ is None:
+            raise ValueError("this estimator was fitted from statistics and holds no samples")
+        return self.w_raw_ / self.w_scale_
+
+    def _attach_samples(self, rho, regressors: dict, w) -> None:
+        """Give an estimator fitted from statistics its samples (references, not copies), for
+        ``predict_data``, ``predict_for`` and ``residual_``."""
+        self.rho_ = np.asarray(rho, dtype=float)
+        self.w_raw_ = np.asarray(w, dtype=float)
+        for b in self.blocks:
+            b.raw = np.asarray(regressors[b.name], dtype=float)
+
+    def _use_statistics(self, st):
+        self.stats_ = st
+        self.R_, self.z_, self.r0_ = st.R, st.z, st.r0
+
+    def _features(self, rows=slice(None)) -> np.ndarray:
+        """Normalised weight-space feature columns at the fitted samples ``rows`` (operated, if any)."""
+        if self.rho_ is None or any(b.raw is None for b in self.blocks):
+            raise ValueError("this estimator was fitted from statistics and holds no samples")
+        rho = self.rho_[rows]
+        H = np.empty((rho.size, self.P_), order="F")
+        for b in self.blocks:
+            if b.function_space:
+                continue
+            phi = b.raw[rows] / b.scale
+            if b.basis is None:
+                H[:, b.columns] = phi[:, None]
+            else:
+                H[:, b.columns] = b.basis(rho)
+                H[:, b.columns] *= phi[:, None]
+        if self.operator is not None:
+            if rows != slice(None):
+                raise ValueError("operated features exist only for all samples at once")
+            H = self._operate(H)
+        return H
 
     def _operate(self, A):
         out = np.asarray(self.operator(A), dtype=float)
@@ -345,6 +554,7 @@ class KernelEstimator:
         """Estimate theta_i(rho) from data (and tune hyperparameters when ``optimize``)."""
         self._setup(rho, regressors, w)
         self._build_features()
+        self.basis_note_ = None
         theta0 = self._theta()
         if self.optimize and self.solver == "exact" and not self.all_weights_:
             # warm start: tune on the reduced-rank likelihood (cheap), then polish on the exact one
@@ -369,14 +579,62 @@ class KernelEstimator:
         self._posterior()
         return self
 
+    def fit_statistics(self, stats: WeightStatistics) -> "KernelEstimator":
+        """Fit from :class:`WeightStatistics` of the raw data instead of the samples.
+
+        ``stats`` must reduce ``[H | w]`` with ``H``'s columns the raw regressors (a constant
+        kernel's term) and ``phi_i * basis(rho)`` (a stationary kernel's term, ``solver="scalable"``),
+        as :meth:`WeightStatistics.from_samples` builds them, and hold the sums of squares of every
+        regressor and of ``w``.  The posterior, the log marginal likelihood and the tuned
+        hyperparameters are those of :meth:`fit` on the samples with the same bases (to round-off);
+        the bases are the statistics', so they cannot be refitted when the length scale moves:
+        ``basis_note_`` then says so.  Prediction works as after :meth:`fit`;
+        ``predict_data``, ``predict_for`` and ``residual_`` need the samples and are not available.
+        """
+        if self.operator is not None:
+            raise ValueError("fit_statistics: apply the operator to the data before reducing them")
+        layout = {name: (basis, sl) for name, basis, sl in stats.layout}
+        if set(layout) != set(self.kernels):
+            raise ValueError(f"statistics of terms {sorted(layout)} do not match kernels {sorted(self.kernels)}")
+        n = int(stats.n)
+        if n < 1:
+            raise ValueError("the statistics hold no samples")
+        missing = [k for k in list(self.kernels) + ["w"] if k not in stats.sum_squares]
+        if missing:
+            raise ValueError(f"the statistics lack the sums of squares of {missing}")
+        self.rho_, self.N_, self.w_raw_, self.H_ = None, n, None, None
+        self.w_scale_ = float(np.sqrt(stats.sum_squares["w"] / n)) or 1.0
+        self.rho_range_ = tuple(stats.rho_range) if stats.rho_range is not None else None
+        self.blocks = []
+        col_scale = np.ones(stats.P)
+        for name, kernel in self.kernels.items():
+            basis, sl = layout[name]
+            if (basis is None) != isinstance(kernel, ConstantKernel):
+                raise ValueError(f"term {name}: a constant kernel needs one raw column, a stationary one a basis")
+            scale = float(np.sqrt(stats.sum_squares[name] / n))
+            if not scale > 0:
+                raise ValueError(f"regressor {name} is identically zero: the data do not excite it")
+            self.blocks.append(_Block(name, kernel, scale, None, basis, sl))
+            col_scale[sl] = scale
+        self.P_, self.all_weights_ = stats.P, True
+        self._use_statistics(stats.scaled(col_scale, self.w_scale_))
+        self.basis_note_ = None
+        theta = self._optimize(self._theta()) if self.optimize else self._theta()
+        self._apply(theta)
+        if self.optimize and self.solver == "scalable" and self.rho_range_ is not None and not self._basis_adequate():
+            self.basis_note_ = "the statistics' basis is not adequate for the tuned length scale"
+        self._posterior()
+        return self
+
     def _basis_adequate(self):
         """The basis suits the tuned length scale: wide and rich enough, and not needlessly large."""
+        rr = np.asarray(self.rho_range_, dtype=float)
         for b in self.blocks:
             if b.basis is None:
                 continue
             ell = b.kernel.length_scale
-            want = HilbertBasis.for_data(self.rho_, ell, accuracy=self.accuracy)
-            if not b.basis.adequate_for(self.rho_, ell, self.accuracy) or b.basis.M > 1.5 * want.M:
+            want = HilbertBasis.for_data(rr, ell, accuracy=self.accuracy)
+            if not b.basis.adequate_for(rr, ell, self.accuracy) or b.basis.M > 1.5 * want.M:
                 return False
         return True
 
@@ -436,8 +694,11 @@ class KernelEstimator:
             f["alpha"] = self.alpha_
             Bi = linalg.cho_solve((f["LB"], False), np.eye(self.P_))
             self.weight_cov_ = sq[:, None] * Bi * sq[None, :]
-        resid = self.w_ - self.predict_data()
-        self.residual_ = resid * self.w_scale_
+
+    @property
+    def residual_(self) -> np.ndarray:
+        """Residual ``w - fitted w`` at the fitted samples, physical units (computed on demand)."""
+        return (self.w_ - self.predict_data()) * self.w_scale_
 
     # --------------------------------------------------------------- predict
     def _block(self, name) -> _Block:
@@ -496,7 +757,8 @@ class KernelEstimator:
         kernels, sn2 = self._unpack(self._theta())
         s, _ = self._prior_weights(kernels, False)
         # (H^T H + sn2 S^-1) a = H^T w, by least squares on the stacked system (no squaring)
-        A = np.vstack([self.H_, np.diag(np.sqrt(sn2 / s))])
+        H = self.H_ if self.H_ is not None else self._features()
+        A = np.vstack([H, np.diag(np.sqrt(sn2 / s))])
         a = np.linalg.lstsq(A, np.concatenate([w, np.zeros(self.P_)]), rcond=None)[0]
         b = self._block(name)
         rho_star = np.atleast_1d(np.asarray(rho_star, dtype=float))
@@ -506,6 +768,10 @@ class KernelEstimator:
     def predict_data(self) -> np.ndarray:
         """Fitted normalised w at the data points."""
         out = np.zeros(self.N_)
+        if self.H_ is None:
+            for i in range(0, self.N_, _CHUNK):
+                out[i:i + _CHUNK] = self._features(slice(i, i + _CHUNK)) @ self.weight_mean_
+            return out
         for b in self.blocks:
             if not b.function_space:
                 out += self.H_[:, b.columns] @ self.weight_mean_[b.columns]
@@ -564,6 +830,8 @@ class LengthScaleMixture:
     log_marginal_likelihoods: np.ndarray
     weights: np.ndarray
     components: list = field(repr=False)
+    bases: list = field(default_factory=list, repr=False)   # the Hilbert bases that served the grid
+    capped: bool = False     # a grid length scale wanted more basis functions than GRID_MAX_BASIS
 
     def _active(self):
         return [(wk, c) for wk, c in zip(self.weights, self.components) if wk > 1e-12]
@@ -594,8 +862,49 @@ class LengthScaleMixture:
         return float(1 / np.sum(self.weights**2))
 
 
+GRID_MAX_BASIS = 256
+"""Largest number of basis functions of one shared basis of :func:`integrate_length_scale`."""
+
+GRID_CHEAP_BASIS = 64
+"""A grid point may use up to this many functions of a shared basis (or 1.5 times its own rule's
+number, if more): the optimiser's steps cost O(M^3), so a shared basis must not make them much dearer."""
+
+
+def _length_scale_groups(rho_range, ells, accuracy: float, cap: int = GRID_MAX_BASIS):
+    """Split a sorted length-scale grid into runs that one Hilbert basis serves.
+
+    The Laplacian eigenfunctions of a domain do not depend on the length scale: a basis whose domain
+    is as wide as the rule of :meth:`HilbertBasis.for_data` asks for the run's largest length scale
+    serves every length scale ``l`` of the run with its first ``M(l) = ceil(M_rule(l) L / L_rule(l))``
+    functions (``L`` the half width: at least the rule's frequency cut-off ``pi M / 2L``, in a domain
+    at least as wide as the rule's).  Where the rule's domain does not depend on ``l`` (short length
+    scales) this is exactly the rule's basis; where it grows with ``l`` a wider domain needs more
+    functions, so a run grows only while its smallest length scale needs at most
+    ``max(GRID_CHEAP_BASIS, 1.5 M_rule)`` functions, and never more than ``cap``.  Returns ``[(indices, basis, [M(l) per index])]`` and whether a length scale needed
+    more than ``cap`` functions (it then gets ``cap``, as :meth:`HilbertBasis.for_data` would give it).
+    """
+    rr = np.asarray(rho_range, dtype=float)
+    own = [HilbertBasis.for_data(rr, float(l), accuracy=accuracy, max_M=10**6) for l in ells]
+
+    def need(k, L):      # the rule's functions of length scale k, stretched to the half width L
+        return int(np.ceil(own[k].M * L / own[k].half_width * (1 - 1e-12)))
+
+    groups, capped, i = [], False, 0
+    while i < len(ells):
+        j = i
+        allowed = min(cap, max(GRID_CHEAP_BASIS, int(1.5 * own[i].M)))
+        while j + 1 < len(ells) and need(i, own[j + 1].half_width) <= allowed:
+            j += 1
+        L = own[j].half_width
+        Ms = [int(np.clip(need(k, L), 8, cap)) for k in range(i, j + 1)]
+        capped |= need(i, L) > cap
+        groups.append((list(range(i, j + 1)), HilbertBasis(own[j].center, L, max(Ms)), Ms))
+        i = j + 1
+    return groups, capped
+
+
 def integrate_length_scale(estimator: KernelEstimator, rho, regressors: dict, w, term: str,
-                           n_grid: int = 25) -> LengthScaleMixture:
+                           n_grid: int = 25, one_pass: bool = True) -> LengthScaleMixture:
     """Integrate the length scale of ``term``'s squared-exponential kernel out of the posterior.
 
     The marginal-likelihood ("empirical Bayes") estimate plugs in the single most likely
@@ -607,6 +916,13 @@ def integrate_length_scale(estimator: KernelEstimator, rho, regressors: dict, w,
     hyperparameters are re-tuned by marginal likelihood (a profile, starting from
     ``estimator``'s), and the posteriors are mixed with weights proportional to the
     marginal likelihoods.  ``estimator`` must be fitted; ``rho, regressors, w`` are its data.
+
+    With ``one_pass`` (the default; scalable solver, no operator) the data are read once per
+    shared basis (:func:`_length_scale_groups`: a few bases serve the whole grid) and reduced to
+    :class:`WeightStatistics`; every grid point and every optimiser step is then algebra in the
+    basis size, independent of N.  ``one_pass=False`` refits on the samples at every grid point
+    (the former method, kept for comparison).  The mixture's ``bases`` and ``capped`` say which
+    bases served the grid and whether a length scale wanted more than ``GRID_MAX_BASIS`` functions.
     """
     kernels = {b.name: b.kernel for b in estimator.blocks}
     if term not in kernels or not isinstance(kernels[term], SquaredExponential):
@@ -616,17 +932,38 @@ def integrate_length_scale(estimator: KernelEstimator, rho, regressors: dict, w,
     k0 = kernels[term]
     lo, hi = k0.length_scale_bounds
     ells = np.exp(np.linspace(np.log(lo), np.log(hi), int(n_grid)))
-    comps, lml = [], []
-    for ell in ells:
+
+    def estimator_for(ell):
         ks = dict(kernels)
         ks[term] = SquaredExponential(k0.variance, float(ell), k0.variance_bounds, (float(ell), float(ell)))
-        est = KernelEstimator(ks, estimator.noise_variance, estimator.noise_variance_bounds,
-                              solver=estimator.solver, n_restarts=0, random_state=estimator.random_state,
-                              accuracy=estimator.accuracy, polish_iterations=estimator.polish_iterations,
-                              operator=estimator.operator)
-        est.fit(rho, regressors, w)
-        comps.append(est)
-        lml.append(est.log_marginal_likelihood_value_)
-    lml = np.array(lml)
+        return KernelEstimator(ks, estimator.noise_variance, estimator.noise_variance_bounds,
+                               solver=estimator.solver, n_restarts=0, random_state=estimator.random_state,
+                               accuracy=estimator.accuracy, polish_iterations=estimator.polish_iterations,
+                               operator=estimator.operator)
+
+    comps, lml, bases, capped = [None] * ells.size, np.zeros(ells.size), [], False
+    if one_pass and estimator.solver == "scalable" and estimator.operator is None:
+        groups, capped = _length_scale_groups(estimator.rho_range_, ells, estimator.accuracy)
+        for idx, basis, Ms in groups:
+            bases.append(basis)
+            st = WeightStatistics.from_samples(
+                rho, regressors, w, {b.name: (basis if b.name == term else b.basis) for b in estimator.blocks})
+            for k, M in zip(idx, Ms):
+                cols, layout, P = [], [], 0
+                for name, bs, sl in st.layout:
+                    m = M if name == term else sl.stop - sl.start
+                    cols.append(np.arange(sl.start, sl.start + m))
+                    layout.append((name, HilbertBasis(bs.center, bs.half_width, m) if name == term else bs,
+                                   slice(P, P + m)))
+                    P += m
+                est = estimator_for(ells[k]).fit_statistics(st.subset(np.concatenate(cols), layout))
+                est._attach_samples(rho, regressors, w)
+                comps[k], lml[k] = est, est.log_marginal_likelihood_value_
+    else:
+        for k, ell in enumerate(ells):
+            est = estimator_for(ell).fit(rho, regressors, w)
+            comps[k], lml[k] = est, est.log_marginal_likelihood_value_
+            if est._block(term).basis is not None:
+                bases.append(est._block(term).basis)
     wts = np.exp(lml - lml.max())
-    return LengthScaleMixture(term, ells, lml, wts / wts.sum(), comps)
+    return LengthScaleMixture(term, ells, lml, wts / wts.sum(), comps, bases=bases, capped=bool(capped))
