@@ -85,6 +85,13 @@ def build_parser() -> argparse.ArgumentParser:
                    help="JSON model spec declaring the terms in w (default: the paper's eq. 23a)")
     p.add_argument("--plot", metavar="FILE.png",
                    help="draw theta(rho) with its 95%% band and where the record excites it")
+    p.add_argument("--method", choices=("lowpass", "raw", "filtered_output"), default="lowpass",
+                   help="noise handling: 'lowpass' (default: the same low-pass on w and y, decimated; raw "
+                   "when the record is effectively noise-free), 'raw' (every sample, Procedure 1), "
+                   "'filtered_output' (low-pass y only, Remark 7)")
+    p.add_argument("--noise-model", choices=("w", "increments"), default=None,
+                   help="white equation error on w (the paper's) or on its increments (the force); "
+                   "default: the spec's ('increments' when it declares friction)")
     p.add_argument("--strict", action="store_true",
                    help="exit non-zero (writing nothing) when the fit says the model does not describe the data")
     p.add_argument("--quiet", action="store_true", help="no progress line on stderr")
@@ -356,7 +363,8 @@ def cmd_identify(args) -> int:
     record = load_record(args.data)
     check_rho_spread(record, "identify")
 
-    ident, result = identify_record(record, spec=spec, solver=args.solver)
+    ident, result = identify_record(record, spec=spec, solver=args.solver, method=args.method,
+                                    noise_model=args.noise_model)
     result = _as_mapping(result)
     quality = result.get("fit_quality") or {}
     if args.strict and quality and not quality.get("describes_data", True):

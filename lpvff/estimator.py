@@ -47,7 +47,7 @@ from scipy import linalg, optimize
 from scipy.linalg import lapack
 
 from . import functions
-from .basis import HilbertBasis
+from .basis import HilbertBasis, TensorHilbertBasis
 from .errors import SolverError
 from .functions import ParameterFunction
 from .kernels import ConstantKernel, Kernel, SquaredExponential
@@ -218,6 +218,15 @@ class WeightStatistics:
         return f"WeightStatistics(n={self.n}, P={self.P}, r0={self.r0:.4g})"
 
 
+def basis_for(rho, kernel, accuracy: float = 1.0):
+    """The reduced-rank basis of a stationary kernel on the data's rho: a Hilbert basis on an interval
+    for one scheduling variable, a tensor basis on a box (one length scale per dimension) for several."""
+    rho = np.asarray(rho, dtype=float)
+    if rho.ndim == 1:
+        return HilbertBasis.for_data(rho, float(kernel.length_scale), accuracy=accuracy)
+    return TensorHilbertBasis.for_data(rho, kernel.length_scales, accuracy=accuracy)
+
+
 # ---------------------------------------------------------------------- the estimator
 @dataclass
 class _Block:
@@ -295,8 +304,8 @@ class KernelEstimator:
             need = 8 * N**2 * 3 / 1e9
             raise SolverError(f"the exact solver needs O(N^2) memory (about {need:.0f} GB) and O(N^3) time "
                               f"for N={N}; it accepts N <= {EXACT_MAX_N}: use --solver scalable")
-        if w.shape != rho.shape:
-            raise ValueError(f"w has shape {w.shape}, rho has shape {rho.shape}: they must match")
+        if rho.ndim not in (1, 2) or w.shape != rho.shape[:1]:
+            raise ValueError(f"w has shape {w.shape}, rho has shape {rho.shape}: one rho row per sample of w")
         if self.operator is not None:
             if self.solver != "scalable" and any(not isinstance(k, ConstantKernel) for k in self.kernels.values()):
                 raise ValueError("an operator on the data needs weight-space features: use solver='scalable'")
@@ -304,12 +313,15 @@ class KernelEstimator:
         self.rho_, self.N_ = rho, w.size
         self.w_scale_ = float(np.sqrt(np.mean(w**2))) or 1.0
         self.w_raw_ = w
-        self.rho_range_ = (float(rho.min()), float(rho.max()))
+        if rho.ndim == 1:
+            self.rho_range_ = (float(rho.min()), float(rho.max()))
+        else:          # one (low, high) row per scheduling dimension, as a (2, d) array
+            self.rho_range_ = (rho.min(axis=0), rho.max(axis=0))
         self.blocks = []
         for name, kernel in self.kernels.items():
             phi = np.asarray(regressors[name], dtype=float)
-            if phi.shape != rho.shape:
-                raise ValueError(f"regressor {name} has shape {phi.shape}, expected {rho.shape}")
+            if phi.shape != rho.shape[:1]:
+                raise ValueError(f"regressor {name} has shape {phi.shape}, expected {rho.shape[:1]}")
             seen = phi if self.operator is None else self._operate(phi[:, None])[:, 0]
             scale = float(np.sqrt(np.mean(seen**2)))
             if not scale > 0:
@@ -333,8 +345,7 @@ class KernelEstimator:
             elif self.solver == "scalable":
                 if not b.kernel.stationary:
                     raise ValueError(f"the scalable solver needs a stationary kernel for term {b.name}")
-                ell = b.kernel.length_scale
-                b.basis = HilbertBasis.for_data(self.rho_, ell, accuracy=self.accuracy)
+                b.basis = basis_for(self.rho_, b.kernel, self.accuracy)
                 b.columns = slice(P, P + b.basis.M)
                 P += b.basis.M
             else:
@@ -382,7 +393,7 @@ class KernelEstimator:
         if self.rho_ is None or any(b.raw is None for b in self.blocks):
             raise ValueError("this estimator was fitted from statistics and holds no samples")
         rho = self.rho_[rows]
-        H = np.empty((rho.size, self.P_), order="F")
+        H = np.empty((rho.shape[0], self.P_), order="F")
         for b in self.blocks:
             if b.function_space:
                 continue
@@ -632,8 +643,8 @@ class KernelEstimator:
         for b in self.blocks:
             if b.basis is None:
                 continue
-            ell = b.kernel.length_scale
-            want = HilbertBasis.for_data(rr, ell, accuracy=self.accuracy)
+            ell = b.kernel.length_scale if rr.ndim == 1 else b.kernel.length_scales
+            want = basis_for(rr, b.kernel, self.accuracy)
             if not b.basis.adequate_for(rr, ell, self.accuracy) or b.basis.M > 1.5 * want.M:
                 return False
         return True

@@ -19,7 +19,7 @@ from typing import Sequence
 
 import numpy as np
 
-from .basis import HilbertBasis
+from .basis import HilbertBasis, TensorHilbertBasis
 from .errors import LpvffError
 from .kernels import SquaredExponential
 
@@ -201,8 +201,9 @@ def basis_to_dict(basis) -> dict:
     if isinstance(basis, HilbertBasis):
         return {"type": "hilbert", "center": float(basis.center), "half_width": float(basis.half_width),
                 "M": int(basis.M)}
-    if hasattr(basis, "to_dict"):
-        return basis.to_dict()
+    if isinstance(basis, TensorHilbertBasis):
+        return {"type": "tensor_hilbert", "centers": list(basis.centers), "half_widths": list(basis.half_widths),
+                "indices": np.asarray(basis.indices).tolist()}
     raise LpvffError(f"cannot write a basis of type {type(basis).__name__}")
 
 
@@ -282,8 +283,21 @@ def kernel_from_dict(d, where="kernel"):
     return SquaredExponential(var, ell, (var, var), (ell, ell))
 
 
-_BASIS_READERS: dict = {}
-"""Readers of further basis types (``type`` -> ``reader(dict, where)``), e.g. tensor bases."""
+def _tensor_from_dict(d, where):
+    c = _array(d, "centers", where)
+    h = _array(d, "half_widths", where)
+    idx = _array(d, "indices", where)
+    if c.ndim != 1 or not 1 <= c.size <= 6 or h.shape != c.shape:
+        raise LpvffError(f"{where}: centers and half_widths must be lists of 1 to 6 numbers of equal length")
+    if idx.ndim != 2 or idx.shape[1] != c.size or idx.shape[0] > 100_000:
+        raise LpvffError(f"{where}.indices: expected at most 100000 rows of {c.size} positive integers")
+    if np.any(idx < 1) or np.any(idx != np.round(idx)) or np.any(h <= 0):
+        raise LpvffError(f"{where}: indices must be positive integers and half widths positive")
+    return TensorHilbertBasis(tuple(c), tuple(h), idx.astype(int))
+
+
+_BASIS_READERS: dict = {"tensor_hilbert": _tensor_from_dict}
+"""Readers of further basis types (``type`` -> ``reader(dict, where)``)."""
 
 
 def from_dict(d, where="parameter", dim: int | None = None) -> ParameterFunction:

@@ -558,8 +558,9 @@ def to_json(ident: Identification, n: int | None = None) -> dict:
     return out
 
 
-def identify_record(record, spec: ModelSpec | None = None, solver: str = "scalable"):
+def identify_record(record, spec: ModelSpec | None = None, solver: str = "scalable", method: str = "lowpass",
+                    noise_model: str | None = None):
     """The ``identify`` command's computation on a :class:`~lpvff.dataio.Record`: ``(Identification, JSON dict)``."""
     ident = identify(record.t, record.u, record.y, record.rho, spec=spec, experiment=record.experiment,
-                     solver=solver)
+                     solver=solver, method=method, noise_model=noise_model)
     return ident, to_json(ident, n=record.n)

@@ -66,7 +66,7 @@ BENCH = {
 }
 
 
-def fake_identify_result(record, spec=None, solver="scalable"):
+def fake_identify_result(record, spec=None, solver="scalable", **kw):
     return None, _fake_json(record, solver)
 
 
@@ -214,7 +214,7 @@ def test_benchmark_missing_output_directory_checked_first(monkeypatch, tmp_path,
 def test_identify_passes_record_and_solver(monkeypatch, data_file, tmp_path, capsys):
     seen = {}
 
-    def identify_record(record, spec=None, solver="scalable"):
+    def identify_record(record, spec=None, solver="scalable", **kw):
         seen["record"], seen["solver"] = record, solver
         return fake_identify_result(record, spec, solver)
 
@@ -236,7 +236,7 @@ def test_identify_passes_record_and_solver(monkeypatch, data_file, tmp_path, cap
 def test_identify_default_solver_is_scalable(monkeypatch, data_file, capsys):
     seen = {}
 
-    def identify_record(record, spec=None, solver="scalable"):
+    def identify_record(record, spec=None, solver="scalable", **kw):
         seen["solver"] = solver
         return fake_identify_result(record, spec, solver)
 
@@ -249,7 +249,7 @@ def test_identify_default_solver_is_scalable(monkeypatch, data_file, capsys):
                                  ValueError("matrix is not positive definite"),
                                  np.linalg.LinAlgError("Singular matrix")])
 def test_identify_numerical_error_is_one_line_and_writes_nothing(monkeypatch, data_file, tmp_path, capsys, exc):
-    def identify_record(record, spec=None, solver="scalable"):
+    def identify_record(record, spec=None, solver="scalable", **kw):
         raise exc
 
     install(monkeypatch, identify_record=identify_record)
@@ -262,7 +262,7 @@ def test_identify_numerical_error_is_one_line_and_writes_nothing(monkeypatch, da
 
 
 def test_identify_failure_keeps_existing_output(monkeypatch, data_file, tmp_path, capsys):
-    def identify_record(record, spec=None, solver="scalable"):
+    def identify_record(record, spec=None, solver="scalable", **kw):
         res = _fake_json(record, solver)
         res["theta"]["snap"][3] = np.inf
         return None, res
