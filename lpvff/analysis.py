@@ -37,6 +37,7 @@ from .errors import LpvffError
 from .feedforward import plant_model, true_feedforwards
 from .functions import Analytic, constant
 from .plant import TwoMassSpringDamper
+from .simulation import simulate
 
 HZ = 2 * np.pi
 
@@ -298,8 +299,6 @@ def force_offset_drift(trajectory, plant: TwoMassSpringDamper, controller, Ts: f
     w-domain residual drifts like ``-offset t^2/2``; ``fitted_offset`` is the
     least-squares ``b`` in ``residual ~ -b t^2/2``.
     """
-    from .simulation import simulate
-
     if not np.isfinite(offset):
         raise LpvffError("offset must be a finite force [N]")
     data = simulate(trajectory, None, plant=plant, controller=controller, Ts=Ts, substeps=substeps,

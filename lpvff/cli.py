@@ -28,6 +28,7 @@ from lpvff.identification import WEAK_EXCITATION, identify_record
 from lpvff.benchmark import run_benchmark
 from lpvff.model import ModelSpec, Reference, load_model
 from lpvff.plotting import identification_figure
+from lpvff.progress import Progress
 
 EXIT_OK = 0
 EXIT_ERROR = 2
@@ -55,11 +56,14 @@ def build_parser() -> argparse.ArgumentParser:
         "(van Haren, Blanken & Oomen, IFAC 2023).",
     )
     parser.add_argument("--version", action="version", version=f"lpvff {__version__}")
+    common = argparse.ArgumentParser(add_help=False)
+    common.add_argument("--quiet", action="store_true",
+                        help="no progress line on stderr (it is shown only when stderr is a terminal)")
     sub = parser.add_subparsers(dest="command", metavar="{benchmark,identify,diagnose,feedforward,export}",
                                 required=True)
 
     p = sub.add_parser(
-        "benchmark",
+        "benchmark", parents=[common],
         help="run the paper's Section 5 example and print the RMS table",
         description="Simulate the paper's Section 5 example, identify, apply LTI / static LPV / "
         "dynamic LPV feedforward in closed loop and print the tracking-error RMS table.",
@@ -68,7 +72,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_benchmark)
 
     p = sub.add_parser(
-        "identify",
+        "identify", parents=[common],
         help="identify dynamic-LPV feedforward from closed-loop data",
         description="Identify the dynamic-LPV feedforward parameters theta_velocity, "
         "theta_acceleration and theta_snap(rho) from a closed-loop record DATA "
@@ -94,11 +98,10 @@ def build_parser() -> argparse.ArgumentParser:
                    "default: the spec's ('increments' when it declares friction)")
     p.add_argument("--strict", action="store_true",
                    help="exit non-zero (writing nothing) when the fit says the model does not describe the data")
-    p.add_argument("--quiet", action="store_true", help="no progress line on stderr")
     p.set_defaults(func=cmd_identify)
 
     p = sub.add_parser(
-        "feedforward",
+        "feedforward", parents=[common],
         help="the feedforward force of a model file for a reference",
         description="Write the feedforward force u_ff = d^n/dt^n w_ff of MODEL (a model file written by "
         "identify --json or diagnose --json) for the reference in REF (columns t, r, and rho or rho_1, "
@@ -112,7 +115,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_feedforward)
 
     p = sub.add_parser(
-        "export",
+        "export", parents=[common],
         help="a lookup table of theta and its derivatives for a drive",
         description="Write theta, theta' and theta'' of every term of MODEL on a grid over its rho "
         "range and print the largest relative error of linear interpolation between the grid points.",
@@ -124,7 +127,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_export)
 
     p = sub.add_parser(
-        "diagnose",
+        "diagnose", parents=[common],
         help="find and add the effects the baseline model lacks",
         description="Identify the baseline model, find what in the residual it lacks "
         "(coulomb_friction, force_offset, cogging, delay, ...), add it and repeat while "
@@ -301,7 +304,10 @@ def _fmt_params(params) -> str:
 def cmd_benchmark(args) -> int:
     outputs = _Outputs()
     json_path = outputs.declare("--json", args.json)
-    result = _as_mapping(run_benchmark())
+    progress = Progress(quiet=args.quiet)
+    with progress.stage("benchmark: simulate, identify, three closed loops"):
+        result = _as_mapping(run_benchmark())
+    progress.done()
     text = _json_text(result)
     try:
         if json_path:
@@ -360,11 +366,14 @@ def cmd_identify(args) -> int:
     if plot_path and not plot_path.lower().endswith(".png"):
         raise DataError(f"--plot {plot_path}: the figure is written as PNG; give a .png file name")
     spec = ModelSpec.load(args.model) if args.model else ModelSpec.paper()
-    record = load_record(args.data)
+    progress = Progress(quiet=args.quiet)
+    with progress.stage(f"reading {args.data}"):
+        record = load_record(args.data)
     check_rho_spread(record, "identify")
-
-    ident, result = identify_record(record, spec=spec, solver=args.solver, method=args.method,
-                                    noise_model=args.noise_model)
+    with progress.stage(f"identifying ({record.n} samples, {len(spec.columns)} parameters)"):
+        ident, result = identify_record(record, spec=spec, solver=args.solver, method=args.method,
+                                        noise_model=args.noise_model)
+    progress.done()
     result = _as_mapping(result)
     quality = result.get("fit_quality") or {}
     if args.strict and quality and not quality.get("describes_data", True):
@@ -519,7 +528,10 @@ def cmd_diagnose(args) -> int:
     else:
         reference = Record(t=record.t, r=record.r, rho=record.rho, u=None, y=None, source=record.source)
 
-    result = diagnose(record, validation=validation)
+    progress = Progress(quiet=args.quiet)
+    with progress.stage(f"diagnosing ({record.n} samples)"):
+        result = diagnose(record, validation=validation)
+    progress.done()
     summary = result.to_dict()
     text = _json_text(summary)
     try:
