@@ -58,6 +58,7 @@ $(PY):
 	  echo "error: '$(PYTHON) -m venv' failed; on Debian/Ubuntu install the venv module" \
 	       "(apt-get install -y python3-venv) or pass PYTHON=<an interpreter that has it>" >&2; \
 	  exit 1; }
+	@echo '*' > $(VENV)/.gitignore   # git ignores the environment, as Python >= 3.13's venv does
 
 $(ENV_STAMP): | $(PY)
 	@echo "== installing environment.txt into $(VENV) (pinned versions; lpvff itself editable)"
