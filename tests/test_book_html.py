@@ -5,8 +5,14 @@ after rendering is then inspected.  Checked, for every page listed in ``_toc.yml
 
 * math in the page is typeset by MathJax (``<mjx-container>`` elements, no ``<mjx-merror>``),
   and MathJax is loaded from the book's own ``_static`` folder, not from a CDN;
-* every ``<img>`` points at an image file that exists in the build and is not empty;
-* every captioned figure carries a number ("Fig. 1", "Fig. 2.3", ...).
+* every ``<img>`` points at an image file that exists in the build and is not empty, and the
+  browser has loaded and decoded it (``complete`` and ``naturalWidth > 0``, reported by a small
+  script that the test adds to a temporary copy of the page);
+* every captioned figure carries a number ("Fig. 1", "Fig. 2.3", ...);
+* every glued number is rendered: no raw ``{glue`` role is left in the page's prose, and the page
+  has one non-empty pasted value for every ``{glue:text}`` role in its source;
+* every page whose source has exercises shows them, each solution as a closed toggle (a
+  sphinx-exercise ``solution`` with ``:class: dropdown``, made a toggle by sphinx-togglebutton).
 
 Build the book first (``jupyter-book build . -W -n --keep-going``).  Without a build, or without
 Chromium, these tests are skipped, except when the environment variable ``CI`` is set: then
@@ -14,6 +20,7 @@ they fail, so that CI can never pass without having looked at the pages.
 """
 from __future__ import annotations
 
+import json
 import os
 import re
 import shutil
@@ -90,16 +97,61 @@ def _chromium() -> str | None:
     return None
 
 
+# Added to a temporary copy of each page: once everything has loaded, report what the browser
+# made of every image in the page's content (a <base> element keeps the copy's links pointing
+# into the build).
+IMAGE_PROBE = """<script>
+window.addEventListener("load", function () {
+  var root = document.querySelector("article") || document.querySelector("main") || document;
+  var out = Array.prototype.map.call(root.querySelectorAll("img"), function (img) {
+    return {src: img.getAttribute("src"), complete: img.complete,
+            width: img.naturalWidth, height: img.naturalHeight};
+  });
+  var pre = document.createElement("pre");
+  pre.id = "lpvff-image-probe";
+  pre.textContent = JSON.stringify(out);
+  document.body.appendChild(pre);
+});
+</script>"""
+
+
+def _probe_copy(page: Path, folder: Path) -> Path:
+    html = page.read_text(encoding="utf-8")
+    base = f'<base href="{page.parent.as_uri()}/">'
+    html = re.sub(r"<head([^>]*)>", lambda m: f"<head{m.group(1)}>{base}", html, count=1)
+    html = html.replace("</body>", IMAGE_PROBE + "</body>", 1)
+    copy = folder / page.name
+    copy.write_text(html, encoding="utf-8")
+    return copy
+
+
 def _dump_dom(browser: str, page: Path) -> str:
     with tempfile.TemporaryDirectory(prefix="lpvff-chromium-") as profile:
-        cmd = [browser, *CHROMIUM_FLAGS, f"--user-data-dir={profile}", "--dump-dom",
-               page.as_uri()]
+        copy = _probe_copy(page, Path(profile))
+        cmd = [browser, *CHROMIUM_FLAGS, f"--user-data-dir={profile}/profile", "--dump-dom",
+               copy.as_uri()]
         proc = subprocess.run(cmd, capture_output=True, text=True, timeout=120,
                               stdin=subprocess.DEVNULL)
     if proc.returncode != 0 or "<html" not in proc.stdout:
         raise RuntimeError(f"chromium failed on {page} (exit {proc.returncode}): "
                            f"{proc.stderr.strip().splitlines()[-3:]}")
     return proc.stdout
+
+
+def _source_markdown(name: str) -> str:
+    """The markdown a page is built from: a notebook's markdown cells, or the .md file."""
+    nb = ROOT / f"{name}.ipynb"
+    if nb.is_file():
+        cells = json.loads(nb.read_text(encoding="utf-8"))["cells"]
+        return "\n".join("".join(c["source"]) if isinstance(c["source"], list) else c["source"]
+                         for c in cells if c["cell_type"] == "markdown")
+    md = ROOT / f"{name}.md"
+    return md.read_text(encoding="utf-8") if md.is_file() else ""
+
+
+GLUE_TEXT = re.compile(r"\{glue:text\}`")
+EXERCISE = re.compile(r"^[`:]{3,}\{exercise\}", re.M)
+SOLUTION = re.compile(r"^[`:]{3,}\{solution(?:-start)?\}", re.M)
 
 
 @pytest.fixture(scope="module")
@@ -193,6 +245,70 @@ def test_figures_are_numbered(rendered, name):
         assert FIG_NUMBER.match(number.get_text()), (
             f"{name}: figure number '{number.get_text()}' is not of the form 'Fig. N'")
         assert fig.find("img") is not None, f"{name}: captioned figure without an image"
+
+
+@pytest.mark.parametrize("name", PAGES)
+def test_figures_are_visible(built, rendered, name):
+    probe = _soup(rendered[name]).find(id="lpvff-image-probe")
+    assert probe is not None, f"{name}: the image probe did not run (page never finished loading)"
+    images = json.loads(probe.get_text())
+    n_static = len(_main(_static(built, name)).find_all("img"))
+    assert len(images) == n_static, f"{name}: {n_static} images in the page, {len(images)} probed"
+    for img in images:
+        assert img["complete"] and img["width"] > 0 and img["height"] > 0, (
+            f"{name}: image {img['src']} was not loaded or not decoded by the browser: {img}")
+
+
+def _prose(soup):
+    """The page's content without code cells and code blocks."""
+    main = _main(soup)
+    for node in main.select("pre, div.highlight, div.cell_input"):
+        node.decompose()
+    return main
+
+
+@pytest.mark.parametrize("name", PAGES)
+def test_glued_numbers_are_rendered(built, name):
+    prose = _prose(_static(built, name))
+    text = prose.get_text(" ")
+    assert "{glue" not in text, f"{name}: a raw glue role is left in the page: " + \
+        text[max(text.find("{glue") - 60, 0):text.find("{glue") + 60]
+    pasted = prose.select(".pasted-text")
+    expected = len(GLUE_TEXT.findall(_source_markdown(name)))
+    assert len(pasted) == expected, (
+        f"{name}: {expected} {{glue:text}} roles in the source, {len(pasted)} pasted values rendered")
+    empty = [str(p)[:80] for p in pasted if not p.get_text(strip=True)]
+    assert not empty, f"{name}: empty pasted values: {empty}"
+
+
+@pytest.mark.parametrize("name", PAGES)
+def test_exercise_solutions_are_closed_toggles(rendered, name):
+    source = _source_markdown(name)
+    n_ex, n_sol = len(EXERCISE.findall(source)), len(SOLUTION.findall(source))
+    dom = _main(_soup(rendered[name]))
+    exercises, solutions = dom.select("div.exercise"), dom.select("div.solution")
+    assert (len(exercises), len(solutions)) == (n_ex, n_sol), (
+        f"{name}: source has {n_ex} exercises and {n_sol} solutions, the page shows "
+        f"{len(exercises)} and {len(solutions)}")
+    for sol in solutions:
+        classes = set(sol.get("class", []))
+        title = sol.select_one(".admonition-title")
+        label = title.get_text(" ", strip=True)[:60] if title else sol.get("id")
+        assert {"dropdown", "toggle", "toggle-hidden"} <= classes, (
+            f"{name}: solution '{label}' is not a closed toggle (classes {sorted(classes)})")
+        button = sol.select_one("button.toggle-button")
+        assert button is not None and button.get("aria-expanded") == "false", (
+            f"{name}: solution '{label}' has no closed toggle button")
+
+
+def test_chapters_one_and_two_have_exercises_glue_and_figures(built, rendered):
+    """The checks above must not be vacuous on the chapters that have been converted."""
+    for name in ("book/01_problem", "book/02_change_of_variables"):
+        assert name in PAGES
+        dom = _main(_soup(rendered[name]))
+        assert len(dom.select("div.exercise")) >= 2, f"{name}: fewer than two exercises"
+        assert len(_prose(_static(built, name)).select(".pasted-text")) >= 10, f"{name}: little glue"
+        assert len(dom.select("figure img")) >= 2, f"{name}: fewer than two figures"
 
 
 def test_intro_has_math_figure_and_citations(built, rendered):
