@@ -14,7 +14,8 @@
 #
 # Other targets: `make env` (only the environment), `make clean` (remove _build; keeps .venv),
 # `make distclean` (also .venv).  Variables: PYTHON (interpreter that creates .venv, default
-# python3), VENV (default: the active $VIRTUAL_ENV, else .venv).
+# python3), VENV (default: the active $VIRTUAL_ENV, else .venv), PYTEST_ARGS (default empty: every
+# test; e.g. PYTEST_ARGS="tests/test_prose.py book/01_problem.ipynb" runs a selection).
 
 SHELL := /bin/bash
 .SHELLFLAGS := -eu -o pipefail -c
@@ -80,8 +81,8 @@ book: $(HTML_STAMP)
 	@echo "== book is up to date: _build/html/index.html"
 
 test: $(HTML_STAMP)
-	@echo "== running every test: python -m pytest (options from pyproject.toml)"
-	$(PY) -m pytest
+	@echo "== running every test: python -m pytest $(PYTEST_ARGS) (options from pyproject.toml)"
+	$(PY) -m pytest $(PYTEST_ARGS)
 
 clean:
 	rm -rf _build
