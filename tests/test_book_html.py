@@ -10,7 +10,7 @@ after rendering is then inspected.  Checked, for every page listed in ``_toc.yml
   script that the test adds to a temporary copy of the page);
 * every captioned figure carries a number ("Fig. 1", "Fig. 2.3", ...);
 * every glued number is rendered: no raw ``{glue`` role is left in the page's prose, and the page
-  has one non-empty pasted value for every ``{glue:text}`` role in its source;
+  has a non-empty pasted value for every ``{glue:text}`` role in its source;
 * every page whose source has exercises shows them, each solution as a closed toggle (a
   sphinx-exercise ``solution`` with ``:class: dropdown``, made a toggle by sphinx-togglebutton).
 
@@ -150,7 +150,7 @@ def _source_markdown(name: str) -> str:
 
 
 GLUE_TEXT = re.compile(r"\{glue:text\}`")
-EXERCISE = re.compile(r"^[`:]{3,}\{exercise\}", re.M)
+EXERCISE = re.compile(r"^[`:]{3,}\{exercise(?:-start)?\}", re.M)
 SOLUTION = re.compile(r"^[`:]{3,}\{solution(?:-start)?\}", re.M)
 
 
@@ -275,7 +275,7 @@ def test_glued_numbers_are_rendered(built, name):
         text[max(text.find("{glue") - 60, 0):text.find("{glue") + 60]
     pasted = prose.select(".pasted-text")
     expected = len(GLUE_TEXT.findall(_source_markdown(name)))
-    assert len(pasted) == expected, (
+    assert len(pasted) >= expected, (   # other glue roles ({glue}, {glue:}) may paste text too
         f"{name}: {expected} {{glue:text}} roles in the source, {len(pasted)} pasted values rendered")
     empty = [str(p)[:80] for p in pasted if not p.get_text(strip=True)]
     assert not empty, f"{name}: empty pasted values: {empty}"
