@@ -40,8 +40,10 @@ that no longer occurs is an error too, so that the list cannot rot.
 
 Notebooks not yet converted
 ---------------------------
-Chapters 3-6 and the appendices are being rewritten (issue 14) and still carry literal numbers in
-their prose.  They are listed in ``NOT_YET_CONVERTED``; their check is an expected failure
+Chapters 3-6, the robot chapter draft and the appendices are being rewritten (issue 14) and still
+carry literal numbers in their prose.  They are listed in ``NOT_YET_CONVERTED`` (an entry may name
+a notebook that a branch not yet merged adds); every other notebook in ``book/`` is checked, so a
+new chapter must either pass or be listed here with a reason. their check is an expected failure
 (``xfail(strict=True)``), so a notebook that has become clean fails the run until it is taken off
 that list and its own allow-list is written.  Chapters 1 and 2 are converted and are checked.
 """
@@ -64,6 +66,7 @@ NOT_YET_CONVERTED = {
     "06_noise": "issue 14: being rewritten (one filter-decimate-fit written out), prose not yet glued",
     "a1_scaling": "issue 14: appendix prose not yet glued (M = 8 / 18 vs the printed 13 / 32)",
     "a2_reproducibility": "issue 14: appendix prose not yet glued",
+    "07_robot": "chapter draft of the robot branch (multi-dimensional rho), prose not yet glued",
 }
 
 PAPER_STROKE = "paper Section 5.1: the reference and rho move from 0.2 m to 0.8 m"
@@ -231,7 +234,8 @@ def test_allow_list_entries_still_occur(stem):
 
 def test_not_yet_converted_list_is_explicit():
     stems = {p.stem for p in NOTEBOOKS}
-    assert set(NOT_YET_CONVERTED) <= stems, sorted(set(NOT_YET_CONVERTED) - stems)
+    assert all(re.fullmatch(r"(\d\d|a\d)_\w+", stem) and reason.strip()
+               for stem, reason in NOT_YET_CONVERTED.items())
     # the chapters this test was written with must be checked, not excused
     assert not {"01_problem", "02_change_of_variables"} & set(NOT_YET_CONVERTED)
     assert {"01_problem", "02_change_of_variables"} <= stems
