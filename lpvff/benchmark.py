@@ -32,9 +32,15 @@ class BenchmarkSettings:
 
     The paper fixes the plant, the 1810 samples and the rho range 0.2-0.8 m.  Its
     sample time, trajectory bounds and controller are open: we take a 2 ms sample
-    time (1810 samples = 3.618 s, long enough for a move whose snap stays within
-    what a 5 Hz loop handles), a move bounded by v = 0.5 m/s, a = 1 m/s^2,
-    j = 4 m/s^3, snap 16 m/s^4, centred in the record with rests before and after.
+    time (1810 samples = 3.618 s), a 5 Hz lead controller (phase margin 48 deg, modulus
+    margin 0.6 at every frozen rho), a move bounded by v = 0.5 m/s, a = 1 m/s^2,
+    j = 4 m/s^3, centred in the record with rests before and after.  ONE number is
+    calibrated on the paper: the snap bound ``d``, chosen by ``benchmarks/calibrate.py``
+    so that the LTI feedforward with the true parameters (the paper's LTI case, no
+    identification involved) gives the paper's 9.9e-8 m; static and dynamic LPV are then
+    predictions.  (Calibrating the feedback bandwidth instead is not possible with a
+    robust loop: above 8 Hz the modulus margin at rho = 0.5 collapses, 0.07 at 10.3 Hz,
+    and from 10.9 Hz the loop is unstable.)
     """
 
     Ts: float = 2e-3
@@ -44,7 +50,7 @@ class BenchmarkSettings:
     v: float = 0.5
     a: float = 1.0
     j: float = 4.0
-    d: float = 16.0
+    d: float = 2.553            # calibrated: LTI RMS = the paper's 9.9e-8 m (benchmarks/calibrate.py)
     bandwidth_hz: float = 5.0
     lead_ratio: float = 4.0
     lowpass_hz: float = 30.0
@@ -58,6 +64,7 @@ class BenchmarkSettings:
     w_from: str = "double integral of the sampled force (lpvff.signals.double_integral)"
     lti_parameters: str = "true parameters at rho_bar (paper Section 5.2)"
     lpv_parameters: str = "identified"
+    calibrated: str = "snap bound d, so that the LTI RMS equals the paper's 9.9e-8 m (benchmarks/calibrate.py)"
     noise_std: float = 0.0
     seed: int = 0
 
