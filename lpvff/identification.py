@@ -456,8 +456,13 @@ def snap_excitation(ident: Identification, rho_grid, width: float | None = None)
     return excitation(ident, "snap", rho_grid, width)
 
 
-FIT_WARN_RESIDUAL = 1e-2
-"""``fit_quality`` warns when the normalised residual of w exceeds this and the residual is not white."""
+FIT_WARN_RESIDUAL = 1e-4
+"""``fit_quality`` warns when the normalised residual of w exceeds this and the residual is not white.
+
+Measured on the simulated axis (five moves, lowpass default): noise-free 2e-8 (the numerical
+floor), white position noise 1e-7 / 1e-6 / 3e-6 m: 6e-8 / 4e-7 / 9e-7 (white: whiteness <= 0.1);
+an effect the model lacks: Coulomb 0.01 / 0.05 / 0.3 N 1.8e-3 / 7e-3 / 1.8e-2, cogging 0.05 N 9.5e-4,
+offset 0.05 N 0.2 (whiteness 1.0).  The threshold sits a decade from both groups."""
 FIT_WARN_WHITENESS = 0.5
 
 

@@ -52,7 +52,7 @@ FRICTION = ("coulomb", "coulomb_positive", "viscous_positive")
 TERM_KEYS = {"name", "regressor", "kernel", "period", "smoothing", "degree", "center", "scale"}
 MODEL_FORMAT = "lpvff-model"
 MODEL_VERSION = 1
-MAX_MODEL_BYTES = 200_000_000
+MAX_MODEL_BYTES = 50_000_000
 
 
 # ----------------------------------------------------------------------------- spec
