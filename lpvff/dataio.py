@@ -86,7 +86,8 @@ _SUPPORTED = (".csv", ".npz")
 _RHO_K = re.compile(r"rho_(\d+)")
 
 
-def _blocks(start: int, stop: int, size: int = BLOCK) -> Iterator[tuple[int, int]]:
+def _blocks(start: int, stop: int, size: int | None = None) -> Iterator[tuple[int, int]]:
+    size = size or BLOCK
     for lo in range(start, stop, size):
         yield lo, min(stop, lo + size)
 
@@ -747,7 +748,7 @@ def _longest_run(mask: np.ndarray) -> tuple[int, int]:
     return int(lengths[k]), int(starts[k])
 
 
-def quantisation_step(x, max_samples: int = BLOCK) -> float | None:
+def quantisation_step(x, max_samples: int | None = None) -> float | None:
     """The step q of a quantised signal (all values on a grid ``x0 + k q``), or None.
 
     Judged on the first ``max_samples`` values: the signal counts as quantised
@@ -755,7 +756,7 @@ def quantisation_step(x, max_samples: int = BLOCK) -> float | None:
     all gaps between its sorted distinct values are whole multiples of the
     smallest one.
     """
-    s = np.asarray(x[:max_samples], dtype=float)
+    s = np.asarray(x[:max_samples or BLOCK], dtype=float)
     if s.size < 8:
         return None
     v = np.unique(s)
