@@ -778,7 +778,7 @@ def quantisation_step(x, max_samples: int | None = None) -> float | None:
 def _clip_excess(u: np.ndarray, start: int, length: int, value: float, sign: float) -> float:
     """How far a quadratic through the samples beside a run at ``value`` rises beyond it."""
     n = u.size
-    m = max(length, SATURATION_MIN_RUN)
+    m = min(max(length // 2, SATURATION_MIN_RUN), 5 * SATURATION_MIN_RUN)  # the shoulders only
     left = np.arange(max(0, start - m), start)
     right = np.arange(start + length, min(n, start + length + m))
     idx = np.concatenate([left, right])
