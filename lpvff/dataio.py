@@ -620,10 +620,8 @@ def _read_folder(path: str, needed: Sequence[str]):
             raw = np.load(files[c], mmap_mode="r", allow_pickle=False)
         except PermissionError as exc:
             raise DataError(f"{path}: column '{c}' ({c}.npy) cannot be read ({exc.strerror or exc})") from None
-        except ValueError:
-            raise DataError(f"{path}: column '{c}' ({c}.npy) is not a numeric .npy array") from None
-        except Exception:
-            raise DataError(f"{path}: column '{c}' ({c}.npy) is not a valid .npy file") from None
+        except Exception:  # bad magic, truncated header, an object array, ...
+            raise DataError(f"{path}: column '{c}' ({c}.npy) is not a valid .npy file of numbers") from None
         arrays[c] = _as_vector(c, raw, path)
 
     def where(row: int) -> str:

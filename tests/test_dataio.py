@@ -1,5 +1,7 @@
 """Tests of lpvff.dataio: reading, checking and writing records."""
 
+import os
+
 import numpy as np
 import pytest
 
@@ -365,3 +367,204 @@ def test_record_converts_and_validates():
     assert rec.t.dtype == np.float64 and rec.u is None and rec.n == 4 and rec.Ts == 1.0
     with pytest.raises(DataError, match="unequal"):
         Record(t=[0, 1, 2], r=[0, 0], rho=[0, 1, 2])
+
+
+# ---------------------------------------------------------------- experiments
+
+
+def with_experiments(labels=(3, 1, 2, 7), n=400, restart_t=False):
+    cols = make_columns(n=n)
+    k = n // len(labels)
+    cols["experiment"] = np.repeat(np.asarray(labels), k)
+    if restart_t:
+        cols["t"] = np.tile(np.arange(k) * 1e-3, len(labels))
+    return cols
+
+
+@pytest.mark.parametrize("ext", [".csv", ".npz", ""])
+def test_experiment_column_round_trip_and_sub_records(tmp_path, ext):
+    cols = with_experiments()
+    path = tmp_path / f"e{ext}"
+    save_record(path, cols)
+    rec = load_record(path)
+    assert rec.experiment.dtype == np.int64
+    np.testing.assert_array_equal(rec.experiment, cols["experiment"])
+    assert rec.experiment_bounds() == [(3, 0, 100), (1, 100, 200), (2, 200, 300), (7, 300, 400)]
+    parts = list(rec.experiments())
+    assert [p.first_row for p in parts] == [0, 100, 200, 300]
+    assert all(p.n == 100 and np.all(p.experiment == lab) for p, lab in zip(parts, (3, 1, 2, 7)))
+    np.testing.assert_array_equal(parts[2].y, cols["y"][200:300])
+    save_record(tmp_path / f"again{ext}", rec)        # a Record writes its experiment column too
+    np.testing.assert_array_equal(load_record(tmp_path / f"again{ext}").experiment, cols["experiment"])
+
+
+def test_no_experiment_column_is_one_experiment():
+    rec = Record(**make_columns())
+    assert rec.experiment is None and rec.n_experiments == 1
+    assert list(rec.experiments()) == [rec]
+
+
+def test_time_may_restart_at_an_experiment(tmp_path):
+    path = tmp_path / "restart.npz"
+    save_record(path, with_experiments(restart_t=True))
+    rec = load_record(path)
+    assert rec.Ts == pytest.approx(1e-3)               # steps across boundaries do not count
+    cols = with_experiments(restart_t=True)
+    del cols["experiment"]
+    save_record(path, cols)
+    with pytest.raises(DataError, match=r"not strictly increasing at row 100 .*'experiment' column"):
+        load_record(path)
+
+
+def test_jitter_inside_an_experiment_names_it(tmp_path):
+    cols = with_experiments(restart_t=True)
+    cols["t"][250] += 3e-7
+    path = tmp_path / "j.npz"
+    save_record(path, cols)
+    with pytest.raises(DataError, match=r"not uniformly sampled at row 250 \(experiment 2\)"):
+        load_record(path)
+
+
+def test_non_contiguous_experiment_refused_naming_the_row(tmp_path):
+    cols = with_experiments(labels=(1, 2, 1, 3))
+    path = tmp_path / "nc.csv"
+    save_record(path, cols)
+    with pytest.raises(DataError, match=r"nc\.csv: column 'experiment' is not contiguous: experiment 1 "
+                                        r"\(from row 0\) starts again at row 200 \(line 202\)"):
+        load_record(path)
+
+
+def test_non_integer_experiment_refused_naming_the_row(tmp_path):
+    cols = with_experiments(labels=(0, 1))
+    cols["experiment"] = cols["experiment"].astype(float)
+    cols["experiment"][333] = 1.5
+    path = tmp_path / "ni.csv"
+    save_record(path, cols)
+    with pytest.raises(DataError, match=r"column 'experiment' is not an integer at row 333 \(line 335\) "
+                                        r"\(value 1\.5\)"):
+        load_record(path)
+
+
+def test_too_short_experiment_refused(tmp_path):
+    cols = make_columns()
+    cols["experiment"] = np.r_[np.zeros(395, int), np.ones(5, int)]
+    path = tmp_path / "short.npz"
+    save_record(path, cols)
+    with pytest.raises(DataError, match=r"experiment 1 \(row 395 to row 399\) has 5 samples"):
+        load_record(path)
+
+
+def test_record_constructor_checks_experiment():
+    cols = make_columns()
+    with pytest.raises(DataError, match="not contiguous"):
+        Record(**cols, experiment=np.r_[np.zeros(100), np.ones(100), np.zeros(200)])
+    with pytest.raises(DataError, match="unequal"):
+        Record(**cols, experiment=np.zeros(10, int))
+
+
+# ---------------------------------------------------------------- rho of several dimensions
+
+
+@pytest.mark.parametrize("ext", [".csv", ".npz", ""])
+def test_rho_of_several_dimensions(tmp_path, ext):
+    cols = make_columns()
+    rho = cols.pop("rho")
+    cols["rho_1"], cols["rho_2"], cols["rho_3"] = rho, 2 * rho, np.cos(cols["t"])
+    path = tmp_path / f"md{ext}"
+    save_record(path, cols)
+    rec = load_record(path)
+    assert rec.rho.shape == (400, 3) and rec.dims == 3
+    assert rec.rho_names == ("rho_1", "rho_2", "rho_3")
+    np.testing.assert_array_equal(rec.rho[:, 1], 2 * rho)
+    check_rho_spread(rec)
+    save_record(tmp_path / f"md2{ext}", rec)           # written back as rho_1..rho_3
+    np.testing.assert_array_equal(load_record(tmp_path / f"md2{ext}").rho, rec.rho)
+    assert load_reference(path).rho.shape == (400, 3)
+
+
+def test_single_rho_keeps_its_shape(tmp_path):
+    path = tmp_path / "one.npz"
+    save_record(path, make_columns())
+    assert load_record(path).rho.shape == (400,)
+
+
+def test_rho_and_rho_1_together_refused(tmp_path):
+    cols = make_columns()
+    cols["rho_1"] = cols["rho"]
+    path = tmp_path / "both.csv"
+    save_record(path, cols)
+    with pytest.raises(DataError, match=r"both\.csv: has both a column 'rho' and 'rho_1'"):
+        load_record(path)
+
+
+def test_gap_in_rho_dimensions_refused(tmp_path):
+    cols = make_columns()
+    rho = cols.pop("rho")
+    cols["rho_1"], cols["rho_3"] = rho, rho
+    path = tmp_path / "gap.npz"
+    save_record(path, cols)
+    with pytest.raises(DataError, match=r"column 'rho_2' is missing \(found rho_1, rho_3\)"):
+        load_record(path)
+    cols["rho_2"], cols["rho_03"] = rho, rho
+    save_record(path, cols)
+    with pytest.raises(DataError, match=r"'rho_03'.*leading zeros"):
+        load_record(path)
+
+
+def test_constant_dimension_of_rho_has_no_spread():
+    cols = make_columns()
+    rec = Record(t=cols["t"], r=cols["r"], rho=np.column_stack([cols["rho"], np.full(400, 0.5)]))
+    with pytest.raises(DataError, match="column 'rho_2' has .*no spread"):
+        check_rho_spread(rec)
+
+
+# ---------------------------------------------------------------- folders of .npy files
+
+
+def test_folder_is_memory_mapped(tmp_path):
+    cols = make_columns()
+    folder = tmp_path / "rec"
+    save_record(folder, cols)
+    assert sorted(os.listdir(folder)) == ["r.npy", "rho.npy", "t.npy", "u.npy", "y.npy"]
+    rec = load_record(folder)
+    assert not rec.u.flags.owndata and not rec.u.flags.writeable
+    np.testing.assert_array_equal(rec.u, cols["u"])
+
+
+def test_folder_errors(tmp_path):
+    folder = tmp_path / "rec"
+    save_record(folder, make_columns())
+    os.remove(folder / "y.npy")
+    with pytest.raises(DataError, match=r"rec: missing required column 'y'"):
+        load_record(folder)
+    (folder / "y.npy").write_bytes(b"not an npy file")
+    with pytest.raises(DataError, match=r"column 'y' \(y\.npy\) is not a valid \.npy file"):
+        load_record(folder)
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    with pytest.raises(DataError, match="directory without .npy files"):
+        load_record(empty)
+
+
+@pytest.mark.parametrize("what", ["nan", "jitter", "experiment", "saturation"])
+def test_checks_are_block_wise_and_exact_across_blocks(tmp_path, monkeypatch, what):
+    """With 64-row blocks every check still finds the fault at its row (a fault past a block edge)."""
+    import lpvff.dataio as dataio
+    monkeypatch.setattr(dataio, "BLOCK", 64)
+    cols = make_columns(n=2000)
+    if what == "nan":
+        cols["y"][1500] = np.nan
+        expected = r"'y' has a non-finite value .* row 1500"
+    elif what == "jitter":
+        cols["t"][1301:] += 3e-7
+        expected = r"not uniformly sampled at row 1301"
+    elif what == "experiment":
+        cols["experiment"] = np.r_[np.zeros(700, int), np.ones(600, int), np.zeros(700, int)]
+        expected = r"experiment 0 \(from row 0\) starts again at row 1300"
+    else:
+        cols["u"][100:160] = 5.0   # a 60-row run at the maximum across the 64-row block edge
+        expected = r"saturated: 60 consecutive samples .* from row 100"
+    folder = tmp_path / "rec"
+    save_record(folder, cols)
+    with pytest.raises(DataError, match=expected):
+        load_record(folder)
