@@ -750,15 +750,14 @@ def quantisation_step(x, max_samples: int | None = None) -> float | None:
     """The step q of a quantised signal (all values on a grid ``x0 + k q``), or None.
 
     Judged on the first ``max_samples`` values: the signal counts as quantised
-    when it takes at most a quarter as many distinct values as it has samples and
-    all gaps between its sorted distinct values are whole multiples of the
-    smallest one.
+    when all gaps between its sorted distinct values are whole multiples (to
+    1e-3) of the smallest one.
     """
     s = np.asarray(x[:max_samples or BLOCK], dtype=float)
     if s.size < 8:
         return None
     v = np.unique(s)
-    if v.size < 3 or v.size > s.size // 4:
+    if v.size < 3:
         return None
     span = float(v[-1] - v[0])
     keep = np.concatenate(([True], np.diff(v) > 1e-9 * span))

@@ -15,23 +15,31 @@ a careful engineer would do:
     an isolated outlier of 1 to :data:`MAX_GLITCH_WIDTH` samples in ``y`` or
     ``u``. Detection: the leave-one-out residual of a local cubic,
     ``e_k = (x_{k-2} - 4x_{k-1} + 6x_k - 4x_{k+1} + x_{k+2}) / 6`` (equal to the
-    outlier's size at the outlier), against :data:`THRESHOLD` times a local robust
-    scale (mean ``|e|`` over +-:data:`HALF_WINDOW` samples without the centre, at
-    least the block's MAD and a floor of :data:`REL_FLOOR` times the column's
-    range). A flagged cluster is then told apart from a join by local least
-    squares: one polynomial through it plus the outlier's samples, or two
-    independent polynomials left and right of a cut (chi^2 + p log n with the
-    local noise). An outlier is repaired by the polynomial through its
-    neighbours; more than ``max(MIN_GLITCHES, GLITCH_FRACTION N)`` in one column
-    is refused, with the rows.
+    outlier's size at the outlier), against :data:`CANDIDATE_THRESHOLD` times a
+    local robust scale (mean ``|e|`` over +-:data:`HALF_WINDOW` samples without
+    the centre, at least the block's MAD, the column's quantisation step and
+    :data:`REL_FLOOR` times its range). A flagged place is then judged by local
+    least squares over +-:data:`FIT_MARGIN` samples (degree :data:`FIT_DEGREE`):
+    one polynomial through it plus free values at the outlier's samples, or two
+    independent polynomials left and right of a cut, each against the
+    alternatives without a fault (one polynomial, or one with a kink of the
+    velocity and a step of the acceleration at a knot: a sharp change of the
+    force), by chi^2 + p log n with the noise taken as the larger of the local
+    noise and the fault model's own residual (an F-test, so that a transient
+    no model here describes is not called a fault). An outlier is replaced by
+    the polynomial through its neighbours; more than
+    ``max(MIN_GLITCHES, GLITCH_FRACTION N)`` in one column are refused, with the rows.
 ``join`` (split / refused)
-    a jump of ``y`` (in value or slope) where two experiments were joined in
-    one file without an ``experiment`` column. The contract says every
-    experiment starts at rest, so a jump after which ``y`` is at rest is split
-    there (the returned record gets an ``experiment`` column; rows reported);
-    a jump while the axis moves (lost encoder counts, a cut in the record) and
-    any jump inside an experiment the file declares are refused. Steps of ``u``
-    are not faults (a feedforward with a snap term steps at every snap jump).
+    a jump of ``y`` where two experiments were joined in one file without an
+    ``experiment`` column: the position itself jumps, by more than
+    THRESHOLD / 2 noise levels and more than :data:`JUMP_MOTION_FACTOR` times the
+    largest change of the velocity from one sample to the next beside it. The
+    contract says every experiment starts at rest, so a jump after which ``y``
+    is at rest is split there (the returned record gets an ``experiment``
+    column; rows reported); a jump while the axis moves (lost encoder counts, a
+    cut in the record) and any jump inside an experiment the file declares are
+    refused. Steps of ``u`` are not faults (a feedforward with a snap term
+    steps at every snap jump).
 ``quantisation`` (noted)
     ``u`` or ``y`` on a grid of step q (a DAC, an encoder's resolution):
     harmless, reported. (:mod:`lpvff.dataio` no longer mistakes the flat top of
@@ -85,7 +93,10 @@ MAX_CLUSTERS = 10000
 #: Samples on each side of a flagged cluster in the local fits.
 FIT_MARGIN = 10
 #: Polynomial degree of the local fits.
-FIT_DEGREE = 3
+FIT_DEGREE = 4
+#: A cut must jump by more than this many times the largest |second difference| of y
+#: on either side of it (the change of the velocity from one sample to the next).
+JUMP_MOTION_FACTOR = 2.0
 #: Fewest resting samples at an experiment's start or end for the drift check.
 MIN_REST = 20
 #: A drift is reported when the line through the rest moves by more than this many
@@ -242,68 +253,93 @@ def _fit(idx: np.ndarray, val: np.ndarray, centre: float, degree: int):
 
 
 def _classify(x: np.ndarray, first: int, last: int, sigma: float) -> _Event | None:
-    """The local model that explains a flagged cluster best: nothing, an outlier, or a cut."""
+    """The local model that explains a flagged cluster best: nothing, an outlier, or a cut.
+
+    Candidates are compared by chi^2 + p log n with the local noise ``sigma``. The
+    best fault model (outlier or cut) is accepted when it beats the best smooth model
+    (one polynomial, or a position-continuous spline with a knot) by THRESHOLD^2 with the noise
+    taken as the larger of ``sigma`` and the fault model's own residual (an F-test: a
+    transient that no model here describes is not called a fault).
+    """
     n = x.size
     a = max(0, first - 2 - FIT_MARGIN)
     b = min(n, last + 3 + FIT_MARGIN)
     idx = np.arange(a, b)
     val = np.asarray(x[a:b], dtype=float)
-    if idx.size < 2 * (FIT_DEGREE + 1) + 2:
+    m = idx.size
+    if m < 2 * FIT_MARGIN:
         return None
     centre = (first + last) / 2
     s2 = sigma**2
-    logn = math.log(idx.size)
+    logn = math.log(m)
+    p0 = FIT_DEGREE + 1
     _, rss0, _ = _fit(idx, val, centre, FIT_DEGREE)
-    best = ("none", rss0 / s2 + (FIT_DEGREE + 1) * logn, None)
-    lo_s, hi_s = max(a + 1, first - 2), min(b - 2, last + 2)
-    for s in range(lo_s, hi_s + 1):
+    smooth = (rss0 / s2 + p0 * logn, rss0, p0)
+    # the alternatives without a fault: a sharp change of the force (a kink of the velocity,
+    # a step of the acceleration) at a knot, the position staying continuous
+    scale = max(1.0, float(np.ptp(idx)) / 2)
+    xs = (idx - centre) / scale
+    V = np.vander(xs, p0)
+    for j in range(max(a + 3, first - 1), min(b - 3, last + 3) + 1):
+        knot = np.maximum(xs - (j - 0.5 - centre) / scale, 0.0)
+        D = np.column_stack([V, knot, knot**2])
+        coef, *_ = np.linalg.lstsq(D, val, rcond=None)
+        res = val - D @ coef
+        rss = float(res @ res)
+        crit = rss / s2 + (p0 + 2) * logn
+        if crit < smooth[0]:
+            smooth = (crit, rss, p0 + 2)
+    fault = None   # (crit, rss, p, kind, info)
+    lo_s, hi_s = max(a + 2, first - 2), min(b - 3, last + 2)
+    for s0 in range(lo_s, hi_s + 1):
         for w in range(1, MAX_GLITCH_WIDTH + 1):
-            if s + w - 1 > hi_s:
+            if s0 + w - 1 > hi_s:
                 break
-            keep = (idx < s) | (idx >= s + w)
-            coef, rss, f = _fit(idx[keep], val[keep], centre, FIT_DEGREE)
-            crit = rss / s2 + (FIT_DEGREE + 1 + w) * logn
-            if crit < best[1]:
-                best = ("glitch", crit, (s, w, f))
-    for j in range(max(a + FIT_DEGREE + 2, first - 1), min(b - FIT_DEGREE - 1, last + 3) + 1):
+            keep = (idx < s0) | (idx >= s0 + w)
+            _, rss, f = _fit(idx[keep], val[keep], centre, FIT_DEGREE)
+            crit = rss / s2 + (p0 + w) * logn
+            if fault is None or crit < fault[0]:
+                fault = (crit, rss, p0 + w, "glitch", (s0, w, f))
+    for j in range(max(a + FIT_MARGIN, first - 1), min(b - FIT_MARGIN, last + 3) + 1):
         left, right = idx < j, idx >= j
         _, rl, fl = _fit(idx[left], val[left], j - 0.5, FIT_DEGREE)
         _, rr, fr = _fit(idx[right], val[right], j - 0.5, FIT_DEGREE)
-        crit = (rl + rr) / s2 + 2 * (FIT_DEGREE + 1) * logn
-        if crit < best[1]:
-            best = ("join", crit, (j, fl, fr))
-    kind, crit, info = best
-    gain = rss0 / s2 + (FIT_DEGREE + 1) * logn - crit
-    if kind == "none" or gain < THRESHOLD**2:
+        crit = (rl + rr) / s2 + 2 * p0 * logn
+        if fault is None or crit < fault[0]:
+            fault = (crit, rl + rr, 2 * p0, "join", (j, fl, fr))
+    if fault is None or fault[0] >= smooth[0]:
+        return None
+    _, rss_f, p_f, kind, info = fault
+    sig = max(sigma, math.sqrt(rss_f / max(1, m - p_f)))
+    gain = (smooth[1] - rss_f) / sig**2 - (p_f - smooth[2]) * logn
+    if gain < THRESHOLD**2:
         return None
     if kind == "glitch":
-        s, w, f = info
-        fill = f(np.arange(s, s + w))
-        dev = np.asarray(x[s:s + w], dtype=float) - fill
+        s0, w, f = info
+        fill = f(np.arange(s0, s0 + w))
+        dev = np.asarray(x[s0:s0 + w], dtype=float) - fill
         # samples at the ends of the glitch that the polynomial explains are not part of it
-        keep = (idx < s) | (idx >= s + w)
-        fit_sigma = math.sqrt(float(np.sum((val[keep] - f(idx[keep])) ** 2)) / max(1, keep.sum() - FIT_DEGREE - 1))
-        tol = 5 * max(sigma, fit_sigma)
+        tol = 5 * sig
         while w > 1 and abs(dev[0]) < tol:
-            s, w, fill, dev = s + 1, w - 1, fill[1:], dev[1:]
+            s0, w, fill, dev = s0 + 1, w - 1, fill[1:], dev[1:]
         while w > 1 and abs(dev[-1]) < tol:
             w, fill, dev = w - 1, fill[:-1], dev[:-1]
-        if np.max(np.abs(dev)) < THRESHOLD / 2 * max(sigma, fit_sigma):
+        if np.max(np.abs(dev)) < THRESHOLD / 2 * sig:
             return None
         k = int(np.argmax(np.abs(dev)))
-        return _Event("glitch", s, w, float(dev[k]), 0.0, sigma, fill)
+        return _Event("glitch", s0, w, float(dev[k]), 0.0, sig, fill)
     j, fl, fr = info
-    left, right = idx < j, idx >= j
-    fit_sigma = math.sqrt(float(np.sum((val[left] - fl(idx[left])) ** 2) + np.sum((val[right] - fr(idx[right])) ** 2))
-                          / max(1, idx.size - 2 * (FIT_DEGREE + 1)))
-    sig = max(sigma, fit_sigma)
     jump = float(fr([j - 0.5])[0] - fl([j - 0.5])[0])
     slope_jump = float((fr([j]) - fr([j - 1]))[0] - (fl([j]) - fl([j - 1]))[0])
-    after = np.asarray(x[j:min(n, j + FIT_MARGIN + 1)], dtype=float)
-    if abs(jump) < THRESHOLD / 2 * sig and abs(slope_jump) * FIT_MARGIN < THRESHOLD / 2 * sig:
+    # a jump no larger than the change of the velocity from sample to sample cannot be told
+    # from a sharp change of the force at this sample rate
+    cut = j - a
+    motion = max(float(np.max(np.abs(np.diff(val[:cut], 2)))), float(np.max(np.abs(np.diff(val[cut:], 2)))))
+    if abs(jump) < max(THRESHOLD / 2 * sig, JUMP_MOTION_FACTOR * motion):
         return None
+    after = np.asarray(x[j:min(n, j + FIT_MARGIN + 1)], dtype=float)
     at_rest = float(np.ptp(after)) <= 8 * sig
-    return _Event("join", j, 0, jump, slope_jump, sigma, None, at_rest)
+    return _Event("join", j, 0, jump, slope_jump, sig, None, at_rest)
 
 
 def find_glitches_and_joins(x: np.ndarray, *, cap: int | None = None) -> tuple[list[_Event], bool]:
@@ -483,8 +519,7 @@ def screen(record: Record, *, purpose: str = "identify") -> tuple[Record, FaultR
                         repaired[name][row:row + ev.width] = ev.fill
                 elif name == "y":
                     where = f"row {record.first_row + row}"
-                    what = (f"jumps by {ev.size:.3g} m" if abs(ev.size) > 8 * ev.sigma
-                            else f"changes its slope by {ev.slope_jump / record.Ts:.3g} m/s")
+                    what = f"jumps by {ev.size:.3g} m"
                     if declared:
                         raise DataError(
                             f"{src}column 'y' {what} at {where}, inside experiment {label}: an "
@@ -516,7 +551,7 @@ def screen(record: Record, *, purpose: str = "identify") -> tuple[Record, FaultR
             "glitch", name, tuple(rows), "repaired",
             f"{src}column '{name}': {len(found)} outlier{'s' if len(found) > 1 else ''} "
             f"({samples} sample{'s' if samples > 1 else ''}, largest {big[2]:.3g} {unit} at row "
-            f"{record.first_row + big[0]}) replaced by a cubic through the neighbours: rows "
+            f"{record.first_row + big[0]}) replaced by a polynomial through the neighbours: rows "
             f"{_rows_text(rows)}", big[2]))
     out = record
     if repaired:
