@@ -207,10 +207,10 @@ def _local_scale(e_abs: np.ndarray, half: int) -> np.ndarray:
 
 
 def _candidate_clusters(x: np.ndarray, floor: float, cap: int) -> tuple[list[tuple[int, int, float]], bool]:
-    """``[(first, last, sigma_x), ...]`` clusters of flagged rows, block-wise; True if ``cap`` was hit."""
+    """``[(first, last, sigma_x, peak), ...]`` clusters of flagged rows, block-wise; True if ``cap`` was hit."""
     n = x.size
     pad = HALF_WINDOW + 4
-    flagged: list[tuple[int, float]] = []
+    flagged: list[tuple[int, float, float]] = []
     for lo in range(0, n, BLOCK):
         hi = min(n, lo + BLOCK)
         a, b = max(0, lo - pad), min(n, hi + pad)
@@ -224,22 +224,26 @@ def _candidate_clusters(x: np.ndarray, floor: float, cap: int) -> tuple[list[tup
         scale = np.maximum(_MEAN_ABS * _local_scale(ea, HALF_WINDOW), max(mad, floor))
         core = slice(lo - a, hi - a)
         idx = np.flatnonzero(ea[core] > CANDIDATE_THRESHOLD * scale[core])
-        for i in idx:
-            flagged.append((lo + int(i), float(scale[core][i]) / _E_STD))
+        ratio = ea[core][idx] / scale[core][idx]
+        for i, q in zip(idx, ratio):
+            flagged.append((lo + int(i), float(scale[core][i]) / _E_STD, float(q)))
         if len(flagged) > cap and len(_cluster(flagged)) > cap:
             return _cluster(flagged), True
     return _cluster(flagged), False
 
 
-def _cluster(flagged: list[tuple[int, float]]) -> list[tuple[int, int, float]]:
+def _cluster(flagged: list[tuple[int, float, float]]) -> list[tuple[int, int, float, int]]:
+    """``(first, last, sigma, peak)`` per group of flagged rows at most 4 apart."""
     out: list[list] = []
-    for i, s in flagged:
+    for i, s, q in flagged:
         if out and i - out[-1][1] <= 4:
             out[-1][1] = i
             out[-1][2] = min(out[-1][2], s)
+            if q > out[-1][4]:
+                out[-1][3], out[-1][4] = i, q
         else:
-            out.append([i, i, s])
-    return [tuple(c) for c in out]
+            out.append([i, i, s, i, q])
+    return [tuple(c[:4]) for c in out]
 
 
 def _fit(idx: np.ndarray, val: np.ndarray, centre: float, degree: int):
@@ -252,7 +256,8 @@ def _fit(idx: np.ndarray, val: np.ndarray, centre: float, degree: int):
                                                        degree + 1) @ coef)
 
 
-def _classify(x: np.ndarray, first: int, last: int, sigma: float) -> _Event | None:
+def _classify(x: np.ndarray, first: int, last: int, sigma: float,
+              peak: int | None = None) -> _Event | None:
     """The local model that explains a flagged cluster best: nothing, an outlier, or a cut.
 
     Candidates are compared by chi^2 + p log n with the local noise ``sigma``. The
@@ -280,7 +285,8 @@ def _classify(x: np.ndarray, first: int, last: int, sigma: float) -> _Event | No
     scale = max(1.0, float(np.ptp(idx)) / 2)
     xs = (idx - centre) / scale
     V = np.vander(xs, p0)
-    for j in range(max(a + 3, first - 1), min(b - 3, last + 3) + 1):
+    peak = (first + last) // 2 if peak is None else peak
+    for j in range(max(a + 3, peak - 2), min(b - 3, peak + 3) + 1):
         knot = np.maximum(xs - (j - 0.5 - centre) / scale, 0.0)
         D = np.column_stack([V, knot, knot**2])
         coef, *_ = np.linalg.lstsq(D, val, rcond=None)
@@ -290,17 +296,22 @@ def _classify(x: np.ndarray, first: int, last: int, sigma: float) -> _Event | No
         if crit < smooth[0]:
             smooth = (crit, rss, p0 + 2)
     fault = None   # (crit, rss, p, kind, info)
-    lo_s, hi_s = max(a + 2, first - 2), min(b - 3, last + 2)
+    # outliers: the polynomial fitted without rows S, from the full fit's hat matrix
+    H = V @ np.linalg.pinv(V)
+    res = val - H @ val
+    rss_full = float(res @ res)
+    lo_s, hi_s = max(a + 2, peak - 3) - a, min(b - 3, peak + 1) - a
     for s0 in range(lo_s, hi_s + 1):
         for w in range(1, MAX_GLITCH_WIDTH + 1):
-            if s0 + w - 1 > hi_s:
+            if s0 + w > m - 2:
                 break
-            keep = (idx < s0) | (idx >= s0 + w)
-            _, rss, f = _fit(idx[keep], val[keep], centre, FIT_DEGREE)
+            S = slice(s0, s0 + w)
+            d = np.linalg.solve(np.eye(w) - H[S, S], res[S])   # y_S minus the prediction
+            rss = rss_full - float(res[S] @ d)
             crit = rss / s2 + (p0 + w) * logn
             if fault is None or crit < fault[0]:
-                fault = (crit, rss, p0 + w, "glitch", (s0, w, f))
-    for j in range(max(a + FIT_MARGIN, first - 1), min(b - FIT_MARGIN, last + 3) + 1):
+                fault = (crit, rss, p0 + w, "glitch", (a + s0, w, val[S] - d))
+    for j in range(max(a + FIT_MARGIN, peak - 1), min(b - FIT_MARGIN, peak + 2) + 1):
         left, right = idx < j, idx >= j
         _, rl, fl = _fit(idx[left], val[left], j - 0.5, FIT_DEGREE)
         _, rr, fr = _fit(idx[right], val[right], j - 0.5, FIT_DEGREE)
@@ -315,8 +326,7 @@ def _classify(x: np.ndarray, first: int, last: int, sigma: float) -> _Event | No
     if gain < THRESHOLD**2:
         return None
     if kind == "glitch":
-        s0, w, f = info
-        fill = f(np.arange(s0, s0 + w))
+        s0, w, fill = info
         dev = np.asarray(x[s0:s0 + w], dtype=float) - fill
         # samples at the ends of the glitch that the polynomial explains are not part of it
         tol = 5 * sig
@@ -352,8 +362,8 @@ def find_glitches_and_joins(x: np.ndarray, *, cap: int | None = None) -> tuple[l
     cap = cap if cap is not None else max(MAX_CLUSTERS, n // 100)
     clusters, capped = _candidate_clusters(x, floor, cap)
     events = []
-    for first, last, sigma in clusters:
-        ev = _classify(x, first, last, max(sigma, floor))
+    for first, last, sigma, peak in clusters:
+        ev = _classify(x, first, last, max(sigma, floor), peak)
         if ev is not None and (abs(ev.size) > floor or ev.kind == "join"):
             events.append(ev)
     return events, capped

@@ -1,0 +1,100 @@
+"""Wall time and peak memory of lpvff.faults.screen on large records (issue 12, "bounded cost").
+
+    OPENBLAS_NUM_THREADS=1 python benchmarks/faults_scaling.py joins [K]    # K joined copies (333)
+    OPENBLAS_NUM_THREADS=1 python benchmarks/faults_scaling.py folder [N]   # N-row .npy folder (1e7)
+
+``joins``: the clean closed-loop experiment of tests/test_faults.py (2951 samples, noise 1e-7 m)
+repeated K times in one record without an ``experiment`` column; prints the wall time of
+``screen`` and the number of joins found.  ``folder``: a memory-mapped folder of N rows written
+block-wise, then ``load_record`` + ``screen``.  Peak memory: run under ``/usr/bin/time -v``
+(maximum resident set size; for ``folder`` it counts the file's pages that were mapped in, so
+the script prints tracemalloc's peak of the allocations instead).
+"""
+from __future__ import annotations
+
+import sys
+import tempfile
+import time
+import tracemalloc
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from lpvff.dataio import BLOCK, Record, load_record  # noqa: E402
+from lpvff.faults import screen  # noqa: E402
+
+
+def clean_experiment(sigma=1e-7, seed=7):
+    from lpvff.benchmark import BenchmarkSettings
+    from lpvff.simulation import simulate
+    from lpvff.trajectory import multi_move
+
+    s = BenchmarkSettings()
+    tr = multi_move((0.2, 0.8, 0.2), s.bounds, Ts=s.Ts, dwell=0.5)
+    n = int(round(tr.duration / s.Ts)) + 1
+    noise = sigma * np.random.default_rng(seed).standard_normal(n)
+    d = simulate(tr, None, controller=s.controller, Ts=s.Ts, substeps=s.substeps, noise=noise)
+    return d
+
+
+def joins(k: int = 333, sigma: float = 1e-7) -> None:
+    d = clean_experiment(sigma)
+    n = d.t.size
+    rec = Record(t=np.arange(k * n) * d.Ts, r=np.tile(d.r, k), rho=np.tile(d.r, k),
+                 u=np.tile(d.u, k), y=np.tile(d.y, k), source=f"{k} joined experiments")
+    t0 = time.perf_counter()
+    out, report = screen(rec)
+    wall = time.perf_counter() - t0
+    found = report.rows("join")
+    expected = [i * n for i in range(1, k)]
+    print(f"N = {rec.n}, sigma = {sigma:g}: screen {wall:.2f} s, "
+          f"{len(found)} joins found ({'all at the true rows' if found == expected else 'NOT the true rows'}), "
+          f"{out.n_experiments} experiments; other findings: "
+          f"{[f.fault for f in report.findings if f.fault != 'join']}")
+
+
+def folder(n: int = 10_000_000) -> None:
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "big"
+        path.mkdir()
+        Ts = 1e-3
+        for name in ("t", "r", "rho", "u", "y"):
+            arr = np.lib.format.open_memmap(path / f"{name}.npy", mode="w+", dtype=np.float64, shape=(n,))
+            rng = np.random.default_rng(1)
+            for lo in range(0, n, BLOCK):
+                k = np.arange(lo, min(n, lo + BLOCK))
+                t = k * Ts
+                if name == "t":
+                    arr[lo:lo + k.size] = t
+                elif name == "u":
+                    arr[lo:lo + k.size] = np.cos(2 * np.pi * 0.5 * t) + 0.01 * rng.standard_normal(k.size)
+                else:
+                    base = 0.1 * np.sin(2 * np.pi * 0.5 * t)
+                    arr[lo:lo + k.size] = base + (1e-7 * rng.standard_normal(k.size) if name == "y" else 0)
+            arr.flush()
+            del arr
+        tracemalloc.start()
+        t0 = time.perf_counter()
+        rec = load_record(path)
+        t1 = time.perf_counter()
+        out, report = screen(rec)
+        t2 = time.perf_counter()
+        _, peak = tracemalloc.get_traced_memory()
+        tracemalloc.stop()
+        print(f"N = {n}: load_record {t1 - t0:.2f} s, screen {t2 - t1:.2f} s, tracemalloc peak "
+              f"{peak / 1e6:.0f} MB for {5 * 8 * n / 1e6:.0f} MB of columns; findings "
+              f"{[f.fault for f in report.findings]}")
+
+
+if __name__ == "__main__":
+    what = sys.argv[1] if len(sys.argv) > 1 else "joins"
+    arg = int(float(sys.argv[2])) if len(sys.argv) > 2 else None
+    if what == "joins":
+        joins(arg or 333)
+        joins(arg or 333, sigma=0.0)
+    elif what == "folder":
+        folder(arg or 10_000_000)
+    else:
+        raise SystemExit(f"unknown case {what!r}; use joins or folder")
