@@ -862,8 +862,10 @@ def check_rho_spread(record: Record, what: str = "identify") -> None:
         raise DataError(f"{src}column 'rho' is empty; cannot {what}")
     cols = [rho] if rho.ndim == 1 else [rho[:, k] for k in range(rho.shape[1])]
     for name, col in zip(record.rho_names, cols):
-        span = float(np.ptp(col))
-        scale = max(1.0, float(np.max(np.abs(col))))
+        lo = min(float(np.min(col[a:b])) for a, b in _blocks(0, col.shape[0]))
+        hi = max(float(np.max(col[a:b])) for a, b in _blocks(0, col.shape[0]))
+        span = hi - lo
+        scale = max(1.0, abs(lo), abs(hi))
         distinct = int(np.unique(col[:BLOCK]).size)
         if span <= 1e-9 * scale or distinct < 5:
             raise DataError(

@@ -73,6 +73,22 @@ def test_spike_in_y_is_found_and_repaired_to_within_the_noise(clean, sigma):
     assert report.of("join") == [] and report.of("drift") == []
 
 
+def test_encoder_glitch_seen_by_the_controller_repairs_y_only():
+    """The loop reacted to the false position: y is repaired, u (the force applied) is kept."""
+    s = BenchmarkSettings()
+    tr = multi_move((0.2, 0.8, 0.2), s.bounds, Ts=s.Ts, dwell=0.5)
+    n = int(round(tr.duration / s.Ts)) + 1
+    noise = SIGMA * np.random.default_rng(7).standard_normal(n)
+    noise[1234] += 50e-6
+    d = simulate(tr, None, controller=s.controller, Ts=s.Ts, substeps=s.substeps, noise=noise)
+    rec = Record(t=d.t, r=d.r, rho=d.r, u=d.u, y=d.y)
+    assert np.max(np.abs(np.diff(d.u, 2)[1230:1240])) > 0.01   # the force did react
+    out, report = screen(rec)
+    assert [(f.fault, f.column, f.rows) for f in report.findings] == [("glitch", "y", (1234,))]
+    np.testing.assert_array_equal(out.u, rec.u)
+    assert np.max(np.abs(out.y - d.y_true)) < 5 * SIGMA
+
+
 def test_two_sample_glitch_repaired(clean):
     rec = clean[SIGMA]
     y = rec.y.copy()
@@ -354,3 +370,36 @@ def test_1e7_row_folder_is_checked_block_wise(tmp_path):
     assert not rec.y.flags.owndata and not rec.y.flags.writeable   # a view of the file
     assert peak < 100e6, f"load_record peaked at {peak / 1e6:.0f} MB for 400 MB of columns"
     del rec
+
+
+# ------------------------------------------------------------------ measured records (false alarms)
+
+
+@pytest.fixture(scope="module")
+def emps_records():
+    from lpvff.diagnosis import load_emps
+    here = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    dirs = [os.environ.get("LPVFF_EMPS_DIR"), os.path.join(here, "..", "shared", "data", "emps"),
+            "/work/shared/data/emps"]
+    for d in dirs:
+        if d and os.path.exists(os.path.join(d, "DATA_EMPS.mat")) and os.path.exists(
+                os.path.join(d, "DATA_EMPS_PULSES.mat")):
+            return load_emps("estimation", d), load_emps("validation", d)
+    pytest.skip("EMPS data not available")
+
+
+def test_measured_emps_records_raise_no_false_alarm(emps_records):
+    """Real rig data (1 kHz, encoder grid 5e-8 m, 5 V pulses in the validation set) screen clean,
+    and a 3 um glitch put into them is found at its row."""
+    est, val = emps_records
+    for rec in (est, val):
+        out, report = screen(rec)
+        assert out is rec
+        assert [f.fault for f in report.findings if f.fault != "quantisation"] == []
+        y = rec.y.copy()
+        y[5000] += 3e-6
+        fixed, report = screen(rec.replace(y=y))
+        assert only(report, "glitch").rows == (5000,)
+        assert abs(fixed.y[5000] - rec.y[5000]) < 3e-7
+    q = screen(est)[1].of("quantisation")
+    assert [f.column for f in q] == ["y"] and q[0].size == pytest.approx(5e-8, rel=1e-6)
