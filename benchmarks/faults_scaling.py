@@ -2,6 +2,10 @@
 
     OPENBLAS_NUM_THREADS=1 python benchmarks/faults_scaling.py joins [K]    # K joined copies (333)
     OPENBLAS_NUM_THREADS=1 python benchmarks/faults_scaling.py folder [N]   # N-row .npy folder (1e7)
+    OPENBLAS_NUM_THREADS=1 python benchmarks/faults_scaling.py theta        # theta_snap per fault
+
+``theta``: theta_snap (identify_record, the default method) on the clean record, with a fault,
+and after ``screen``; the error is max |theta_snap - true| / max |true| over the fitted rho grid.
 
 ``joins``: the clean closed-loop experiment of tests/test_faults.py (2951 samples, noise 1e-7 m)
 repeated K times in one record without an ``experiment`` column; prints the wall time of
@@ -88,6 +92,45 @@ def folder(n: int = 10_000_000) -> None:
               f"{[f.fault for f in report.findings]}")
 
 
+def theta() -> None:
+    from lpvff.identification import identify_record
+    from lpvff.plant import TwoMassSpringDamper
+
+    d = clean_experiment()
+    clean = Record(t=d.t, r=d.r, rho=d.r.copy(), u=d.u, y=d.y)
+    plant = TwoMassSpringDamper()
+
+    def err(rec):
+        try:
+            res = identify_record(rec)
+        except Exception as exc:  # what the user got before screening
+            return f"error: {exc}"
+        true = plant.theta_snap(np.asarray(res["rho"]))
+        return f"{float(np.max(np.abs(np.asarray(res['theta']['snap']) - true)) / np.max(np.abs(true))):.3g}"
+
+    def case(label, rec):
+        try:
+            fixed, report = screen(rec)
+        except Exception as exc:  # a refusal
+            print(f"{label:24s} unscreened {err(rec)}   screen refuses: {exc}")
+            return
+        acts = [f"{f.action}:{f.fault}" for f in report.findings] or ["clean"]
+        screened = err(fixed) if fixed.experiment is None else "(split: per-experiment fit is the lead's)"
+        print(f"{label:24s} unscreened {err(rec):>8s}   screened {screened:>8s}   {', '.join(acts)}")
+
+    case("clean", clean)
+    y = d.y.copy()
+    y[1234] += 50e-6
+    case("50 um spike in y", clean.replace(y=y))
+    u = d.u.copy()
+    u[700] += 0.5
+    case("0.5 N spike in u", clean.replace(u=u))
+    for q in (1e-2, 1e-3, 3e-4, 1e-4, 1e-5):
+        case(f"u quantised to {q:g} N", clean.replace(u=np.round(d.u / q) * q))
+    case("drift 1e-5 m/s", clean.replace(y=d.y + 1e-5 * d.t))
+    case("t in ms", clean.replace(t=d.t * 1e3))
+
+
 if __name__ == "__main__":
     what = sys.argv[1] if len(sys.argv) > 1 else "joins"
     arg = int(float(sys.argv[2])) if len(sys.argv) > 2 else None
@@ -96,5 +139,7 @@ if __name__ == "__main__":
         joins(arg or 333, sigma=0.0)
     elif what == "folder":
         folder(arg or 10_000_000)
+    elif what == "theta":
+        theta()
     else:
-        raise SystemExit(f"unknown case {what!r}; use joins or folder")
+        raise SystemExit(f"unknown case {what!r}; use joins, folder or theta")

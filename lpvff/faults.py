@@ -40,9 +40,11 @@ a careful engineer would do:
     cut in the record) and any jump inside an experiment the file declares are
     refused. Steps of ``u`` are not faults (a feedforward with a snap term
     steps at every snap jump).
-``quantisation`` (noted)
-    ``u`` or ``y`` on a grid of step q (a DAC, an encoder's resolution):
-    harmless, reported. (:mod:`lpvff.dataio` no longer mistakes the flat top of
+``quantisation`` (noted / warned)
+    ``u`` or ``y`` on a grid of step q (a DAC, an encoder's resolution), with its
+    rounding noise q / sqrt(12); a force quantised more coarsely than
+    :data:`COARSE_DAC` of its range is warned about (its rounding noise can hide
+    small force terms such as the snap term's). (:mod:`lpvff.dataio` no longer mistakes the flat top of
     a quantised smooth peak for saturation.)
 ``drift`` (warned)
     ``y`` moving linearly while the reference rests at the start of an
@@ -97,6 +99,11 @@ FIT_DEGREE = 4
 #: A cut must jump by more than this many times the largest |second difference| of y
 #: on either side of it (the change of the velocity from one sample to the next).
 JUMP_MOTION_FACTOR = 2.0
+#: A force quantised more coarsely than this fraction of its range is warned about: on the
+#: closed-loop record of tests/test_faults.py theta_snap's error is 0.07 % unquantised,
+#: 0.18 % at a step of 5.7e-6 of the range, 1.8 % at 3.2e-5, 16 % at 3.2e-4 and 100 % at
+#: 5.7e-3 (``python benchmarks/faults_scaling.py theta``).
+COARSE_DAC = 3e-5
 #: Fewest resting samples at an experiment's start or end for the drift check.
 MIN_REST = 20
 #: A drift is reported when the line through the rest moves by more than this many
@@ -429,12 +436,24 @@ def _quantisation(record: Record, findings: list[Finding]) -> None:
         if col is None:
             continue
         q = quantisation_step(col)
-        if q is not None:
-            what = "a DAC" if name == "u" else "the encoder's resolution"
+        if q is None:
+            continue
+        span = _range(col)
+        bits = math.log2(span / q) if span > 0 else 0.0
+        rms = q / math.sqrt(12.0)
+        if name == "u":
+            coarse = q > COARSE_DAC * span
             findings.append(Finding(
-                "quantisation", name, (), "noted",
-                f"{src}column '{name}' is quantised to a step of {q:.3g} {unit} ({what}); "
-                f"its flat peaks are not taken for saturation", q))
+                "quantisation", "u", (), "warned" if coarse else "noted",
+                f"{src}column 'u' is quantised to a step of {q:.3g} N (a DAC, {bits:.1f} bits over "
+                f"the range used): rounding noise {rms:.2g} N rms"
+                + ("; force terms no larger than that (the snap term?) may not be identifiable"
+                   if coarse else "; its flat peaks are not taken for saturation"), q))
+        else:
+            findings.append(Finding(
+                "quantisation", "y", (), "noted",
+                f"{src}column 'y' is quantised to a step of {q:.3g} m (the encoder's resolution; "
+                f"rounding noise {rms:.2g} m rms)", q))
 
 
 def _drift(sub: Record, sigma: float, floor: float, findings: list[Finding]) -> None:

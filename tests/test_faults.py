@@ -212,8 +212,19 @@ def test_quantised_force_is_loaded_and_noted_not_refused(clean, tmp_path):
     loaded = load_record(path)
     out, report = screen(loaded)
     q = only(report, "quantisation")
-    assert q.column == "u" and q.action == "noted" and q.size == pytest.approx(0.01, rel=1e-6)
-    assert report.of("glitch") == [] and report.warnings == []
+    assert q.column == "u" and q.size == pytest.approx(0.01, rel=1e-6)
+    # 10 mN of a 1.8 N range is a coarse DAC: its rounding noise is named
+    assert q.action == "warned" and "rounding noise 0.0029 N rms" in q.message
+    assert report.of("glitch") == [] and report.warnings == [q.message]
+
+
+def test_fine_dac_is_only_noted(clean):
+    rec = clean[SIGMA]
+    u = np.round(rec.u / 1e-5) * 1e-5                 # 17.4 bits over the range used
+    out, report = screen(with_(rec, u=u))
+    q = only(report, "quantisation")
+    assert q.action == "noted" and q.size == pytest.approx(1e-5, rel=1e-6)
+    assert report.warnings == [] and report.of("glitch") == []
 
 
 def test_clipped_quantised_force_is_still_saturation(clean, tmp_path):
