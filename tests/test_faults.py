@@ -89,6 +89,26 @@ def test_encoder_glitch_seen_by_the_controller_repairs_y_only():
     assert np.max(np.abs(out.y - d.y_true)) < 5 * SIGMA
 
 
+def test_force_with_a_snap_feedforward_is_not_a_glitch():
+    """With the true dynamic-LPV feedforward u steps at every snap break: no false outlier."""
+    from lpvff.feedforward import true_feedforwards
+    from lpvff.plant import TwoMassSpringDamper
+
+    s = BenchmarkSettings()
+    tr = multi_move((0.2, 0.8, 0.2), s.bounds, Ts=s.Ts, dwell=0.5)
+    n = int(round(tr.duration / s.Ts)) + 1
+    ff = true_feedforwards(TwoMassSpringDamper())["dynamic_lpv"]
+    noise = SIGMA * np.random.default_rng(3).standard_normal(n)
+    d = simulate(tr, ff, controller=s.controller, Ts=s.Ts, substeps=s.substeps, noise=noise)
+    rec = Record(t=d.t, r=d.r, rho=d.r, u=d.u, y=d.y)
+    out, report = screen(rec)
+    assert out is rec and not report
+    u = d.u.copy()
+    u[1500] += 0.05
+    _, report = screen(rec.replace(u=u))
+    assert only(report, "glitch").rows == (1500,)
+
+
 def test_two_sample_glitch_repaired(clean):
     rec = clean[SIGMA]
     y = rec.y.copy()
