@@ -54,7 +54,8 @@ def joins(k: int = 333, sigma: float = 1e-7) -> None:
     found = report.rows("join")
     expected = [i * n for i in range(1, k)]
     print(f"N = {rec.n}, sigma = {sigma:g}: screen {wall:.2f} s, "
-          f"{len(found)} joins found ({'all at the true rows' if found == expected else 'NOT the true rows'}), "
+          f"{len(found)} joins found "
+          f"({'all at the true rows' if found == expected else 'NOT the true rows'}), "
           f"{out.n_experiments} experiments; other findings: "
           f"{[f.fault for f in report.findings if f.fault != 'join']}")
 

@@ -619,7 +619,9 @@ def _read_folder(path: str, needed: Sequence[str]):
         try:
             raw = np.load(files[c], mmap_mode="r", allow_pickle=False)
         except PermissionError as exc:
-            raise DataError(f"{path}: column '{c}' ({c}.npy) cannot be read ({exc.strerror or exc})") from None
+            raise DataError(
+                f"{path}: column '{c}' ({c}.npy) cannot be read ({exc.strerror or exc})"
+            ) from None
         except Exception:  # bad magic, truncated header, an object array, ...
             raise DataError(f"{path}: column '{c}' ({c}.npy) is not a valid .npy file of numbers") from None
         arrays[c] = _as_vector(c, raw, path)
@@ -731,19 +733,6 @@ def _runs_at(a: np.ndarray, value: float, min_len: int) -> list[tuple[int, int]]
             ends.pop()
         runs.extend((s, e - s) for s, e in zip(starts, ends) if e - s >= min_len)
     return runs
-
-
-def _longest_run(mask: np.ndarray) -> tuple[int, int]:
-    """Length and start index of the longest run of True in ``mask``."""
-    if not mask.any():
-        return 0, -1
-    padded = np.concatenate(([False], mask, [False])).astype(np.int8)
-    edges = np.diff(padded)
-    starts = np.flatnonzero(edges == 1)
-    ends = np.flatnonzero(edges == -1)
-    lengths = ends - starts
-    k = int(np.argmax(lengths))
-    return int(lengths[k]), int(starts[k])
 
 
 def quantisation_step(x, max_samples: int | None = None) -> float | None:

@@ -213,8 +213,12 @@ def _local_scale(e_abs: np.ndarray, half: int) -> np.ndarray:
     return total / np.maximum(count, 1)
 
 
-def _candidate_clusters(x: np.ndarray, floor: float, cap: int) -> tuple[list[tuple[int, int, float]], bool]:
-    """``[(first, last, sigma_x, peak), ...]`` clusters of flagged rows, block-wise; True if ``cap`` was hit."""
+def _candidate_clusters(x: np.ndarray, floor: float,
+                        cap: int) -> tuple[list[tuple[int, int, float, int]], bool]:
+    """``[(first, last, sigma_x, peak), ...]`` clusters of flagged rows, block-wise.
+
+    The flag is True when more than ``cap`` clusters were found (the scan stops there).
+    """
     n = x.size
     pad = HALF_WINDOW + 4
     flagged: list[tuple[int, float, float]] = []
