@@ -86,7 +86,8 @@ _SUPPORTED = (".csv", ".npz")
 _RHO_K = re.compile(r"rho_(\d+)")
 
 
-def _blocks(start: int, stop: int, size: int = BLOCK) -> Iterator[tuple[int, int]]:
+def _blocks(start: int, stop: int, size: int | None = None) -> Iterator[tuple[int, int]]:
+    size = size or BLOCK
     for lo in range(start, stop, size):
         yield lo, min(stop, lo + size)
 
@@ -618,11 +619,11 @@ def _read_folder(path: str, needed: Sequence[str]):
         try:
             raw = np.load(files[c], mmap_mode="r", allow_pickle=False)
         except PermissionError as exc:
-            raise DataError(f"{path}: column '{c}' ({c}.npy) cannot be read ({exc.strerror or exc})") from None
-        except ValueError:
-            raise DataError(f"{path}: column '{c}' ({c}.npy) is not a numeric .npy array") from None
-        except Exception:
-            raise DataError(f"{path}: column '{c}' ({c}.npy) is not a valid .npy file") from None
+            raise DataError(
+                f"{path}: column '{c}' ({c}.npy) cannot be read ({exc.strerror or exc})"
+            ) from None
+        except Exception:  # bad magic, truncated header, an object array, ...
+            raise DataError(f"{path}: column '{c}' ({c}.npy) is not a valid .npy file of numbers") from None
         arrays[c] = _as_vector(c, raw, path)
 
     def where(row: int) -> str:
@@ -734,32 +735,18 @@ def _runs_at(a: np.ndarray, value: float, min_len: int) -> list[tuple[int, int]]
     return runs
 
 
-def _longest_run(mask: np.ndarray) -> tuple[int, int]:
-    """Length and start index of the longest run of True in ``mask``."""
-    if not mask.any():
-        return 0, -1
-    padded = np.concatenate(([False], mask, [False])).astype(np.int8)
-    edges = np.diff(padded)
-    starts = np.flatnonzero(edges == 1)
-    ends = np.flatnonzero(edges == -1)
-    lengths = ends - starts
-    k = int(np.argmax(lengths))
-    return int(lengths[k]), int(starts[k])
-
-
-def quantisation_step(x, max_samples: int = BLOCK) -> float | None:
+def quantisation_step(x, max_samples: int | None = None) -> float | None:
     """The step q of a quantised signal (all values on a grid ``x0 + k q``), or None.
 
     Judged on the first ``max_samples`` values: the signal counts as quantised
-    when it takes at most a quarter as many distinct values as it has samples and
-    all gaps between its sorted distinct values are whole multiples of the
-    smallest one.
+    when all gaps between its sorted distinct values are whole multiples (to
+    1e-3) of the smallest one.
     """
-    s = np.asarray(x[:max_samples], dtype=float)
+    s = np.asarray(x[:max_samples or BLOCK], dtype=float)
     if s.size < 8:
         return None
     v = np.unique(s)
-    if v.size < 3 or v.size > s.size // 4:
+    if v.size < 3:
         return None
     span = float(v[-1] - v[0])
     keep = np.concatenate(([True], np.diff(v) > 1e-9 * span))
@@ -777,7 +764,7 @@ def quantisation_step(x, max_samples: int = BLOCK) -> float | None:
 def _clip_excess(u: np.ndarray, start: int, length: int, value: float, sign: float) -> float:
     """How far a quadratic through the samples beside a run at ``value`` rises beyond it."""
     n = u.size
-    m = max(length, SATURATION_MIN_RUN)
+    m = min(max(length // 2, SATURATION_MIN_RUN), 5 * SATURATION_MIN_RUN)  # the shoulders only
     left = np.arange(max(0, start - m), start)
     right = np.arange(start + length, min(n, start + length + m))
     idx = np.concatenate([left, right])
@@ -864,8 +851,10 @@ def check_rho_spread(record: Record, what: str = "identify") -> None:
         raise DataError(f"{src}column 'rho' is empty; cannot {what}")
     cols = [rho] if rho.ndim == 1 else [rho[:, k] for k in range(rho.shape[1])]
     for name, col in zip(record.rho_names, cols):
-        span = float(np.ptp(col))
-        scale = max(1.0, float(np.max(np.abs(col))))
+        lo = min(float(np.min(col[a:b])) for a, b in _blocks(0, col.shape[0]))
+        hi = max(float(np.max(col[a:b])) for a, b in _blocks(0, col.shape[0]))
+        span = hi - lo
+        scale = max(1.0, abs(lo), abs(hi))
         distinct = int(np.unique(col[:BLOCK]).size)
         if span <= 1e-9 * scale or distinct < 5:
             raise DataError(
