@@ -24,6 +24,7 @@ from lpvff import __version__
 from lpvff.dataio import Record, check_output_path, check_rho_spread, load_record, load_reference
 from lpvff.diagnosis import diagnose
 from lpvff.errors import DataError, LpvffError
+from lpvff.faults import screen
 from lpvff.identification import WEAK_EXCITATION, identify_record
 from lpvff.benchmark import run_benchmark
 from lpvff.model import ModelSpec, Reference, load_model
@@ -369,12 +370,15 @@ def cmd_identify(args) -> int:
     progress = Progress(quiet=args.quiet)
     with progress.stage(f"reading {args.data}"):
         record = load_record(args.data)
+    with progress.stage(f"screening {args.data} for faults"):
+        record, faults = screen(record, purpose="identify")
     check_rho_spread(record, "identify")
     with progress.stage(f"identifying ({record.n} samples, {len(spec.columns)} parameters)"):
         ident, result = identify_record(record, spec=spec, solver=args.solver, method=args.method,
                                         noise_model=args.noise_model)
     progress.done()
-    result = _as_mapping(result)
+    result = dict(_as_mapping(result))
+    result["faults"] = faults.as_dict()
     quality = result.get("fit_quality") or {}
     if args.strict and quality and not quality.get("describes_data", True):
         raise LpvffError(f"{args.data}: the model does not describe the data (normalised residual "
@@ -415,9 +419,8 @@ def cmd_identify(args) -> int:
     if weak:
         print(f"  weakly excited rho:       {weak}: the record hardly excites the term there, so theta "
               f"is the prior's interpolation (chapter 6)")
-    for f in (result.get("faults") or {}).get("findings", []):
-        if f.get("action") in ("repaired", "split", "warned"):
-            _warn("lpvff identify", f"{args.data}: {f.get('message', '')}")
+    for line in faults.warnings:
+        _warn("lpvff identify", line)
     if quality and not quality.get("describes_data", True):
         _warn("lpvff identify", f"{args.data}: the model does not describe the data: the residual is "
               f"{_num(quality.get('normalised_residual'), '.2g')} of w and not white (whiteness "
@@ -447,7 +450,7 @@ def cmd_feedforward(args) -> int:
     outputs = _Outputs(inputs=[args.model, args.reference])
     out_path = outputs.declare("--output", args.output)
     model = load_model(args.model)
-    ref_rec = load_reference(args.reference)
+    ref_rec, _ = screen(load_reference(args.reference), purpose="reference")
     rho = np.asarray(ref_rec.rho, dtype=float)
     if (rho.ndim == 1) != (model.dim == 1) or (rho.ndim == 2 and rho.shape[1] != model.dim):
         raise DataError(f"{args.reference}: the reference has {1 if rho.ndim == 1 else rho.shape[1]} scheduling "
@@ -520,9 +523,9 @@ def cmd_diagnose(args) -> int:
     ff_path = outputs.declare("--feedforward", args.feedforward)
     plot_path = outputs.declare("--plot", args.plot)
 
-    record = load_record(args.data)
+    record, faults = screen(load_record(args.data), purpose="diagnose")
     check_rho_spread(record, "diagnose")
-    validation = load_record(args.validation) if args.validation else None
+    validation, vfaults = screen(load_record(args.validation), purpose="diagnose") if args.validation else (None, None)
     if args.reference:
         reference = load_reference(args.reference)
     else:
@@ -532,7 +535,10 @@ def cmd_diagnose(args) -> int:
     with progress.stage(f"diagnosing ({record.n} samples)"):
         result = diagnose(record, validation=validation)
     progress.done()
-    summary = result.to_dict()
+    summary = dict(result.to_dict())
+    summary["faults"] = faults.as_dict()
+    if vfaults is not None:
+        summary["validation_faults"] = vfaults.as_dict()
     text = _json_text(summary)
     try:
         if ff_path:
@@ -574,6 +580,8 @@ def cmd_diagnose(args) -> int:
             [["before", _num(val.get("rms_before"), ".4g"), _num(val.get("relative_error_before"), ".4g")],
              ["after", _num(val.get("rms_after"), ".4g"), _num(val.get("relative_error_after"), ".4g")]],
         ))
+    for line in faults.warnings + (vfaults.warnings if vfaults is not None else []):
+        _warn("lpvff diagnose", line)
     for p in (json_path, ff_path, plot_path):
         if p:
             print(f"wrote {p}")
