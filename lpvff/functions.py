@@ -64,7 +64,7 @@ class ParameterFunction:
         return self.derivative(rho, tuple(derivative))
 
     def jet(self, rho):
-        """``(theta, gradient (N, dim), Hessian (N, dim, dim))`` at rho."""
+        """``(theta, gradient (N, dim), Hessian (N, dim, dim))`` at rho (subclasses may do it in one pass)."""
         R = _as_rho(rho, self.dim)
         d = self.dim
         value = self.derivative(R, (0,) * d)
@@ -152,6 +152,26 @@ class Representer(ParameterFunction):
         dx = int(index[0]) if self.dim == 1 else tuple(index)
         return self.kernel(X, self.points, dx=dx) @ self.coefficients
 
+    def jet(self, rho):
+        """One pass for theta, theta', theta'' (one scheduling variable, SE kernel): the three derivative
+        kernels share ``z = (rho - rho_n) / l`` and ``exp(-z^2 / 2)``; rows in blocks (bounded memory)."""
+        if self.dim != 1 or not isinstance(self.kernel, SquaredExponential):
+            return super().jet(rho)
+        R = _as_rho(rho, 1)[:, 0]
+        ell = float(self.kernel.length_scale)
+        c = np.asarray(self.coefficients, dtype=float) * float(self.kernel.variance)
+        pts = np.asarray(self.points, dtype=float)
+        out = np.empty((3, R.size))
+        for i in range(0, R.size, 2048):
+            z = (R[i:i + 2048, None] - pts[None, :]) / ell
+            g = np.exp(-0.5 * z * z)
+            gc = g * c
+            out[0, i:i + 2048] = gc.sum(axis=1)
+            zgc = z * gc
+            out[1, i:i + 2048] = -zgc.sum(axis=1) / ell
+            out[2, i:i + 2048] = ((z * zgc).sum(axis=1) - out[0, i:i + 2048]) / ell**2
+        return out[0], out[1][:, None], out[2][:, None, None]
+
     def to_dict(self):
         return {"kind": "representer", "kernel": kernel_to_dict(self.kernel),
                 "points": np.asarray(self.points).tolist(), "coefficients": np.asarray(self.coefficients).tolist()}
@@ -174,6 +194,10 @@ class Mixture(ParameterFunction):
 
     def derivative(self, rho, index):
         return sum(p * c.derivative(rho, index) for p, c in zip(self.probabilities, self.components))
+
+    def jet(self, rho):
+        parts = [c.jet(rho) for c in self.components]
+        return tuple(sum(p * part[k] for p, part in zip(self.probabilities, parts)) for k in range(3))
 
     def to_dict(self):
         return {"kind": "mixture", "probabilities": np.asarray(self.probabilities).tolist(),

@@ -172,3 +172,15 @@ def test_export_interpolation_error_falls_with_the_square_of_the_spacing():
     snap = P.theta_snap(np.linspace(0.2, 0.8, 1001))
     assert e1001 == pytest.approx((0.6 / 1000) ** 2 / 8 * abs(P.theta_snap(np.array([0.5]), 2)[0]) / snap.max(),
                                   rel=0.05)
+
+
+def test_representer_jet_in_one_pass_equals_the_derivative_kernels():
+    """The fast path (one exp for theta, theta', theta'') against the kernel's own derivative kernels."""
+    from lpvff.functions import ParameterFunction, Representer
+    from lpvff.kernels import SquaredExponential
+
+    rng = np.random.default_rng(0)
+    r = Representer(SquaredExponential(2.0, 0.3), rng.uniform(0, 1, 50), rng.normal(size=50))
+    x = np.linspace(-0.2, 1.2, 5000)
+    for fast, generic in zip(r.jet(x), ParameterFunction.jet(r, x)):
+        np.testing.assert_allclose(fast, generic, rtol=1e-12, atol=1e-12 * np.max(np.abs(generic)))
