@@ -4,11 +4,21 @@
 
     u(t) = sum_j theta_j phi_j(t)          (linear in the parameters)
 
-whose baseline is the paper's structure ``u = theta_v y' + theta_a y''`` with
-constant parameters. Candidate effects add regressor columns (or, for the delay,
-shift all of them in time) and are scored by the gain in the log marginal
-likelihood (evidence) of a Bayesian linear model whose prior variances and noise
-variance are tuned by type-II maximum likelihood (:func:`log_evidence`).
+whose baseline is the paper's structure ``u = theta_v y' + theta_a y''`` with constant
+parameters. Candidate effects add regressor columns (or, for the delay, shift all of them in
+time). Every model is fitted, and scored, by the one estimator of the package,
+:class:`lpvff.estimator.KernelEstimator`, with a :class:`~lpvff.kernels.ConstantKernel` per
+column: each parameter has a Gaussian prior whose variance, like the noise variance, is tuned
+by type-II maximum likelihood, the parameters are the posterior means, and the score of a
+model is its log marginal likelihood in physical units
+(:meth:`~lpvff.estimator.KernelEstimator.log_marginal_likelihood_physical`; models with
+different columns for the same target on the same samples are comparable).
+
+The evidence of a candidate comes from weight statistics, not from a refit on the samples: at
+every step one QR factorisation of all fixed candidate columns and the target on the evidence
+data gives ``R``; the R factor of any subset S of the columns with the target is the R factor
+of ``R[:, S + target]`` (``||w - H_S a||^2 = ||z - R_S a||^2 + r0``), and
+:meth:`~lpvff.estimator.KernelEstimator.fit_r_factor` takes it from there.
 
 Preprocessing (the inverse-model identification recipe of the EMPS benchmark):
 
@@ -18,44 +28,62 @@ Preprocessing (the inverse-model identification recipe of the EMPS benchmark):
 3. *parallel filtering*: every column and ``u`` go through the same zero-phase
    Chebyshev-I low-pass (order 8, 0.05 dB, cutoff ``0.8 / q_fit`` of Nyquist, as
    MATLAB/SciPy ``decimate``), the edges are trimmed, and every ``q``-th sample
-   is kept.
+   is kept. A delay ``tau`` of the regressors is applied to the filtered columns (the
+   filter commutes with a time shift): an index shift for whole samples, cubic
+   interpolation of the band-limited filtered column in between.
 
-Two values of ``q`` are used. ``q_fit = round(fs / 100)`` (10 at 1 kHz) gives
-the parameters and the error metrics (the published convention). The evidence
-needs residuals that are close to white, so its data are the same filtered
-signals thinned out to every ``q_evidence``-th sample, ``q_evidence`` the
-smallest of ``q_fit * (1, 2, 5, 10, 20)`` for which the residual of the
-*richest* candidate model has lag-1 autocorrelation <= 0.1 (an evidence computed
-on correlated residuals counts every sample as independent information and
-grows with the sampling rate).
+Two values of ``q`` are used. ``q_fit = round(fs / 100)`` (10 at 1 kHz) gives the parameters and
+the error metrics (the published convention). The evidence needs residuals that are close to
+white, so its data are the same filtered signals thinned out to every ``q_evidence``-th sample,
+``q_evidence`` the smallest of ``q_fit * (1, 2, 5, 10, 20)`` for which the least-squares
+residual of the *richest* candidate model has lag-1 autocorrelation <= 0.1.
 
-Decision rule: the best candidate is added when its evidence gain minus the
-search penalty ``log(number of grid points)`` exceeds ``THRESHOLD = 10`` nats.
-For a column that does nothing, twice the ARD evidence gain is at most a
-chi-square variable with as many degrees of freedom as the columns added, so
-``P(gain > 10) <= P(chi2_2 > 20) = e^-10``; the union bound over a grid of N
-trial values is removed by the ``log N`` penalty. The rule thus accepts a
-spurious effect with probability ~1e-4 per step when the residual is white.
+Decision rule: the best candidate is added when its evidence gain minus the search penalty
+``log(number of grid points)`` exceeds ``THRESHOLD = 10`` nats. For a column that does
+nothing, twice the gain is at most a chi-square variable with as many degrees of freedom as the
+columns added, so ``P(gain > 10) <= P(chi2_2 > 20) = e^-10``; the union bound over a grid of N
+trial values is removed by the ``log N`` penalty.
 
-Two safeguards against a *systematic* remainder that no candidate describes (the evidence
-trusts its white-noise model and passes such remainders to whichever column fits them):
+Two safeguards against a *systematic* remainder that no candidate describes:
 
 * blocked cross-validation: the evidence data are cut into ``CV_FOLDS = 5`` contiguous blocks;
-  the model with the candidate (its searched parameter -- period, delay, smoothing -- chosen
-  on the training blocks, refined continuously for period and delay) must leave at most
-  ``CV_MAX_RATIO = 0.5`` of the held-out residual energy of the model without it. Among the
-  candidates above the evidence threshold, the best one that passes is added;
+  the model with the candidate (its searched parameter chosen on the training blocks) must leave
+  at most ``CV_MAX_RATIO = 0.5`` of the held-out residual energy of the model without it
+  (least-squares fits on the training blocks: a check of prediction, not a second evidence);
 * the stick regime: once a friction term is in the model, the evidence data with
-  ``|velocity| < STICK_FRACTION * max|velocity|`` (2 %) are left out, because at rest the
-  friction force is set by the loop, not by a function of the velocity; the parameters of
-  models with friction are then fitted on the moving samples too (the error metrics stay on
-  all samples).
+  ``|velocity| < STICK_FRACTION * max|velocity|`` (2 %) are left out, and the parameters of
+  models with friction are fitted on the moving samples (the error metrics stay on all samples).
 
-Candidates: Coulomb friction (``tanh(v / eps)``, eps on a grid), force offset, asymmetric
-friction, jerk, the paper's snap term with a quadratic ``theta_snap(position)``, cogging (period
-searched on a grid uniform in 1/P down to the shortest period still inside the fit band at low
-speed), a delay of all regressors (+-20 samples, at least +-25 ms), and a smooth
-position-dependent force (Legendre polynomials of degree 1..4 of the scaled position).
+Candidates and the terms of the feedforward model spec (``DiagnosisResult.spec()``; the format of
+``identify --model``, ``"integrations": 2``, each force-domain column the second derivative of a
+w-domain regressor):
+
+=========================  ==========================  =================================================
+effect                     force-domain column(s)      spec term (``regressor``, ``kernel``)
+=========================  ==========================  =================================================
+(baseline)                 ``y'``, ``y''``              ``integral`` / ``position``, constant
+``coulomb_friction``       ``tanh(y'/eps)`` (0: sign)   ``coulomb``, constant (``"smoothing": eps``)
+``force_offset``           ``1``                        ``offset``, constant
+``asymmetric_friction``    ``y' [y'>0]``, ``[y'>0]``    ``velocity_positive`` / ``coulomb_positive``
+                                                        (new regressors: force ``y'`` resp. ``1`` while
+                                                        ``y' > 0``, 0 otherwise), constant
+``jerk``                   ``y'''``                     ``velocity``, constant
+``snap``                   ``d2/dt2 (theta_s(p) y'')``  ``acceleration``, kernel ``polynomial`` (new:
+                                                        degree 2 in ``p = (y - center) / scale``)
+``cogging``                ``sin, cos(2 pi y / P)``     ``cogging`` with ``"period": P``, constant
+``delay``                  all columns at ``t + tau``   top-level ``"delay": tau`` (new key)
+``position_dependent_      ``P_k(p)``, k = 1..4         ``position_polynomial`` (new: Legendre
+force``                    (Legendre)                   polynomials of ``p``, ``"degree": 4``), constant
+=========================  ==========================  =================================================
+
+The snap candidate is a quadratic ``theta_s`` (three constant-kernel columns), not yet a
+squared-exponential kernel in rho: the estimator's weight-space features are ``phi_i(t) b_j(rho)``,
+and the force-domain features ``d2/dt2 (b_j(rho) y'')`` need the chain rule in the estimator
+(the lead's callable regressors). Cogging periods are searched on a grid uniform in 1/P down to
+the shortest period still inside the fit band at low speed; on long records (more than
+``LONG_RECORD`` samples) the grid, its refinement and cross-validation use the quasi-stationary
+approximation of the filtered column (``sin(2 pi y / P)`` where the line ``|y'| / P`` is inside the
+filter's pass band, 0 where it is not), and only the accepted period is filtered exactly.
 """
 from __future__ import annotations
 
@@ -64,15 +92,20 @@ import os
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy import optimize, signal
+import scipy.io as sio
+from scipy import linalg, optimize, signal
 from scipy.interpolate import CubicSpline
 
 from lpvff.dataio import Record
 from lpvff.errors import DataError, LpvffError
+from lpvff.estimator import KernelEstimator
+from lpvff.kernels import ConstantKernel
+from lpvff.simulation import simulate
+from lpvff.trajectory import Bounds, multi_move
 
 __all__ = [
-    "diagnose", "DiagnosisResult", "Model", "log_evidence", "load_emps", "emps_paths",
-    "EFFECTS", "THRESHOLD", "PUBLISHED_EMPS", "ModelFeedforward",
+    "diagnose", "DiagnosisResult", "Model", "evidence", "load_emps", "emps_paths", "refit", "evaluate",
+    "EFFECTS", "THRESHOLD", "PUBLISHED_EMPS", "ModelFeedforward", "robustness_sweep",
 ]
 
 #: Evidence threshold [nats] after the search penalty.
@@ -82,6 +115,8 @@ EFFECTS = ("coulomb_friction", "force_offset", "asymmetric_friction", "jerk", "s
            "position_dependent_force")
 #: Degree of the Legendre expansion of a position-dependent force (constant excluded: that is the offset).
 POSITION_DEGREE = 4
+#: Records longer than this (samples) search the cogging period on quasi-stationary columns.
+LONG_RECORD = 200_000
 #: The published EMPS reference models (Janot, Gautier, Brunot 2019).
 PUBLISHED_EMPS = {
     "symmetric": {"M": 95.1089, "Fv": 203.5034, "Fc": 20.3935, "offset": -3.1648,
@@ -98,70 +133,74 @@ _COLUMNS_OF = {
     "snap": ("snap", "snap_p", "snap_p2"),
     "cogging": ("cogging_sin", "cogging_cos"),
     "delay": (),
-    "position_dependent_force": tuple(f"position_p{k}" for k in range(1, 5)),
+    "position_dependent_force": tuple(f"position_p{k}" for k in range(1, POSITION_DEGREE + 1)),
+}
+#: The spec term of each effect: (term name, regressor, kernel, force-domain columns).
+_TERMS = {
+    "baseline": [("velocity", "integral", "constant", ("velocity",)),
+                 ("acceleration", "position", "constant", ("acceleration",))],
+    "coulomb_friction": [("coulomb", "coulomb", "constant", ("coulomb",))],
+    "force_offset": [("offset", "offset", "constant", ("offset",))],
+    "asymmetric_friction": [("velocity_positive", "velocity_positive", "constant", ("velocity_positive",)),
+                            ("coulomb_positive", "coulomb_positive", "constant", ("coulomb_positive",))],
+    "jerk": [("jerk", "velocity", "constant", ("jerk",))],
+    "snap": [("snap", "acceleration", "polynomial", ("snap", "snap_p", "snap_p2"))],
+    "cogging": [("cogging", "cogging", "constant", ("cogging_sin", "cogging_cos"))],
+    "delay": [],
+    "position_dependent_force": [("position_force", "position_polynomial", "constant",
+                                  _COLUMNS_OF["position_dependent_force"])],
 }
 _LAG1_MAX = 0.1
-_MAX_PERIODS = 1600         # cap of the cogging grid (cost: one decimation of the record per period)
+_MAX_PERIODS = 1600         # cap of the cogging grid
 _EVIDENCE_TOP = 10          # periods of least residual at which the cogging evidence is computed
+_SCREEN_ROWS = 20_000       # rows of the evidence data used to screen the cogging grid on long records
 _Q_MULTIPLES = (1, 2, 5, 10, 20)
 _MIN_EVIDENCE_SAMPLES = 100
 
 
 # --------------------------------------------------------------------------
-# evidence of a Bayesian linear model
+# evidence: the KernelEstimator with a constant kernel per column
 # --------------------------------------------------------------------------
 
 
-def log_evidence(Phi, y, return_details: bool = False):
-    """Type-II ML log marginal likelihood of ``y = Phi theta + e`` [nats].
+def _estimator(names) -> KernelEstimator:
+    return KernelEstimator({n: ConstantKernel(1.0) for n in names}, n_restarts=0)
 
-    ``theta_i ~ N(0, v_i)``, ``e ~ N(0, s2 I)``; ``v_i`` and ``s2`` maximise the
-    evidence (automatic relevance determination). ``y`` and the columns are scaled
-    to unit RMS first (the scaling of ``y`` only adds a constant, the same for every
-    model of the same target). Cost O(n p^2) once, then O(p^3) per iteration.
-    """
-    Phi = np.asarray(Phi, dtype=float)
-    y = np.asarray(y, dtype=float)
-    n, p = Phi.shape
-    ys = y / np.sqrt(np.mean(y**2))
-    scale = np.sqrt(np.mean(Phi**2, axis=0))
-    scale[scale == 0] = 1.0
-    X = Phi / scale
-    G = X.T @ X
-    b = X.T @ ys
-    yy = float(ys @ ys)
 
-    def loglik(s2, v):
-        A = G / s2 + np.diag(1 / v)
-        L = np.linalg.cholesky(A)
-        mu = np.linalg.solve(A, b) / s2
-        logdetA = 2 * np.sum(np.log(np.diag(L)))
-        return -0.5 * (n * np.log(s2) + np.sum(np.log(v)) + logdetA + yy / s2 - b @ mu / s2
-                       + n * np.log(2 * np.pi))
+def _r_of(X: np.ndarray, u: np.ndarray) -> np.ndarray:
+    """R factor of ``[X | u]`` (the weight statistics of a design and its target)."""
+    return linalg.qr(np.column_stack([X, u]), mode="r", check_finite=False)[0][:X.shape[1] + 1]
 
-    # fixed-point (MacKay / Tipping) updates of the prior precisions and the noise precision
-    theta_ls = np.linalg.lstsq(X, ys, rcond=None)[0]
-    res = ys - X @ theta_ls
-    s2 = max(float(res @ res) / n, 1e-12)
-    v = np.clip(theta_ls**2, 1e-8, 1e4)
-    v_min, v_max = 1e-14, 1e6
-    for _ in range(500):
-        A = G / s2 + np.diag(1 / v)
-        Sigma = np.linalg.inv(A)
-        mu = Sigma @ b / s2
-        gamma = np.clip(1 - np.diag(Sigma) / v, 0, 1)
-        v_new = np.clip(mu**2 / np.maximum(gamma, 1e-300), v_min, v_max)
-        res2 = yy - 2 * b @ mu + mu @ G @ mu
-        s2_new = max(res2 / max(n - gamma.sum(), 1.0), 1e-14)
-        done = np.all(np.abs(np.log(v_new / v)) < 1e-6) and abs(np.log(s2_new / s2)) < 1e-8
-        v, s2 = v_new, s2_new
-        if done:
-            break
-    best_ll = loglik(s2, v)
-    value = float(best_ll - n * np.log(np.sqrt(np.mean(y**2))))
-    if return_details:
-        return value, {"noise_variance": float(s2), "prior_variances": v}
-    return value
+
+def evidence(X, u, names=None, return_estimator: bool = False):
+    """Log marginal likelihood [nats, physical units of ``u``] of ``u = X theta + e`` by
+    :class:`~lpvff.estimator.KernelEstimator` with a constant kernel per column (prior
+    variances and noise variance tuned by type-II maximum likelihood)."""
+    X = np.asarray(X, dtype=float)
+    names = list(names) if names is not None else [f"c{j}" for j in range(X.shape[1])]
+    est = _estimator(names).fit_r_factor(_r_of(X, np.asarray(u, float)), X.shape[0])
+    value = est.log_marginal_likelihood_physical()
+    return (value, est) if return_estimator else value
+
+
+class _Statistics:
+    """One QR of all fixed candidate columns and the target on the evidence data; the evidence
+    of any subset of the columns from it."""
+
+    def __init__(self, names, X, u):
+        self.names = list(names)
+        self.index = {n: j for j, n in enumerate(self.names)}
+        self.n = X.shape[0]
+        self.R = _r_of(X, u)
+        self._cache = {}
+
+    def evidence(self, names) -> float:
+        key = tuple(names)
+        if key not in self._cache:
+            cols = [self.index[n] for n in names] + [len(self.names)]
+            est = _estimator(names).fit_r_factor(self.R[:, cols], self.n)
+            self._cache[key] = est.log_marginal_likelihood_physical()
+        return self._cache[key]
 
 
 # --------------------------------------------------------------------------
@@ -186,50 +225,70 @@ def _lag1(x: np.ndarray) -> float:
     return float(x[1:] @ x[:-1] / (x @ x))
 
 
+def _raw_column(name, sig, eps=0.0, basis=(0.0, 1.0), period=None) -> np.ndarray:
+    """One force-domain regressor column from the motion signals ``(pos, vel, acc, jerk, snap)``."""
+    pos, vel, acc, jerk, snap = sig
+    c0, sc = basis
+    if name == "velocity":
+        return vel
+    if name == "acceleration":
+        return acc
+    if name == "coulomb":
+        return np.sign(vel) if eps <= 0 else np.tanh(vel / eps)
+    if name == "offset":
+        return np.ones_like(vel)
+    if name == "velocity_positive":
+        return vel * (vel > 0)
+    if name == "coulomb_positive":
+        return (vel > 0).astype(float)
+    if name == "jerk":
+        return jerk
+    # theta_snap(p) = s0 + s1 p + s2 p^2 (p the scaled position) in the force
+    # u = d2/dt2 (theta_snap(p) y''): columns d2/dt2 (p^k y''), k = 0, 1, 2
+    p, dp, ddp = (pos - c0) / sc, vel / sc, acc / sc
+    if name == "snap":
+        return snap
+    if name == "snap_p":
+        return p * snap + 2 * dp * jerk + ddp * acc
+    if name == "snap_p2":
+        return p**2 * snap + 4 * p * dp * jerk + (2 * dp**2 + 2 * p * ddp) * acc
+    if name == "cogging_sin":
+        return np.sin(2 * np.pi * pos / period)
+    if name == "cogging_cos":
+        return np.cos(2 * np.pi * pos / period)
+    if name.startswith("position_p"):
+        # f(p) = sum_k c_k P_k(p), Legendre polynomials of the scaled position p in [-1, 1]
+        k = int(name[len("position_p"):])
+        return np.polynomial.legendre.legval(p, np.eye(POSITION_DEGREE + 1)[k])
+    raise LpvffError(f"unknown regressor column '{name}'")
+
+
+def _names(effects) -> list:
+    names = ["velocity", "acceleration"]
+    for e in effects:
+        if e not in _COLUMNS_OF:
+            raise LpvffError(f"unknown effect '{e}'")
+        names += list(_COLUMNS_OF[e])
+    return names
+
+
 def _columns(effects, period, pos, vel, acc, jerk, snap, eps=0.0, basis=(0.0, 1.0)) -> tuple[list[str], np.ndarray]:
     """Regressor columns of a model with ``effects`` from the motion signals; the Coulomb
     column is ``sign(vel)`` (``eps = 0``) or ``tanh(vel / eps)``."""
-    cols = {"velocity": vel, "acceleration": acc}
-    for e in effects:
-        if e == "coulomb_friction":
-            cols["coulomb"] = np.sign(vel) if eps <= 0 else np.tanh(vel / eps)
-        elif e == "force_offset":
-            cols["offset"] = np.ones_like(vel)
-        elif e == "asymmetric_friction":
-            cols["velocity_positive"] = vel * (vel > 0)
-            cols["coulomb_positive"] = (vel > 0).astype(float)
-        elif e == "jerk":
-            cols["jerk"] = jerk
-        elif e == "snap":
-            # theta_snap(p) = s0 + s1 p + s2 p^2 (p the scaled position) in the force
-            # u = d2/dt2 (theta_snap(p) y''): columns d2/dt2 (p^k y''), k = 0, 1, 2
-            c0, sc = basis
-            p, dp, ddp = (pos - c0) / sc, vel / sc, acc / sc
-            cols["snap"] = snap
-            cols["snap_p"] = p * snap + 2 * dp * jerk + ddp * acc
-            cols["snap_p2"] = p**2 * snap + 4 * p * dp * jerk + (2 * dp**2 + 2 * p * ddp) * acc
-        elif e == "cogging":
-            cols["cogging_sin"] = np.sin(2 * np.pi * pos / period)
-            cols["cogging_cos"] = np.cos(2 * np.pi * pos / period)
-        elif e == "position_dependent_force":
-            # f(p) = sum_k c_k P_k(p), Legendre polynomials of the scaled position p in [-1, 1]
-            c0, sc = basis
-            p = (pos - c0) / sc
-            for k in range(1, POSITION_DEGREE + 1):
-                cols[f"position_p{k}"] = np.polynomial.legendre.legval(p, np.eye(POSITION_DEGREE + 1)[k])
-        elif e != "delay":
-            raise LpvffError(f"unknown effect '{e}'")
-    return list(cols), np.column_stack(list(cols.values()))
+    names = _names(effects)
+    sig = (pos, vel, acc, jerk, snap)
+    return names, np.column_stack([_raw_column(n, sig, eps, basis, period) for n in names])
 
 
-@dataclass
+@dataclass(frozen=True)
 class Model:
-    """A fitted force-domain model: effects, cogging period, delay and parameters."""
+    """A fitted force-domain model: effects, cogging period, delay, column names and parameters
+    (the posterior means of the constant-kernel estimator)."""
 
     effects: tuple = ()
     period: float | None = None
     delay: float = 0.0
-    names: list = field(default_factory=list)
+    names: tuple = ()
     theta: np.ndarray | None = None
     eps: float = 0.0
     basis: tuple = (0.0, 1.0)
@@ -256,6 +315,7 @@ class Model:
         return self.evaluate(*shifted)
 
     def parameters(self) -> dict:
+        """Every column's parameter by column name, plus the searched settings."""
         out = {n: float(v) for n, v in zip(self.names, self.theta)}
         if "cogging" in self.effects:
             out["period"] = float(self.period)
@@ -269,6 +329,40 @@ class Model:
             out["position_center"], out["position_scale"] = (float(b) for b in self.basis)
         return out
 
+    def terms(self) -> list:
+        """The model's terms in the feedforward model-spec format (see the module docstring)."""
+        out = []
+        for e in ("baseline",) + tuple(self.effects):
+            for name, regressor, kernel, _ in _TERMS[e]:
+                term = {"name": name, "regressor": regressor, "kernel": kernel}
+                if e == "coulomb_friction":
+                    term["smoothing"] = float(self.eps)
+                elif e == "cogging":
+                    term["period"] = float(self.period)
+                elif e == "snap":
+                    term.update(degree=2, center=float(self.basis[0]), scale=float(self.basis[1]))
+                elif e == "position_dependent_force":
+                    term.update(degree=POSITION_DEGREE, center=float(self.basis[0]), scale=float(self.basis[1]))
+                out.append(term)
+        return out
+
+    def term_parameters(self) -> dict:
+        """Fitted constant parameters by term name: a float, or a list for a term of several
+        columns (cogging: [sin, cos]; snap: polynomial coefficients; position force: Legendre)."""
+        theta = dict(zip(self.names, (float(v) for v in self.theta)))
+        out = {}
+        for e in ("baseline",) + tuple(self.effects):
+            for name, _, _, cols in _TERMS[e]:
+                vals = [theta[c] for c in cols]
+                out[name] = vals[0] if len(vals) == 1 else vals
+        return out
+
+    def spec(self) -> dict:
+        spec = {"terms": self.terms(), "integrations": 2}
+        if "delay" in self.effects:
+            spec["delay"] = float(self.delay)
+        return spec
+
 
 class ModelFeedforward:
     """Feedforward object for :func:`lpvff.simulation.simulate` (``.force(R, P)``)."""
@@ -281,8 +375,24 @@ class ModelFeedforward:
         return self.model.force_from_derivatives(R)
 
 
+def _cubic_at(col: np.ndarray, rows: np.ndarray, shift: float) -> np.ndarray:
+    """``col`` at the fractional positions ``rows + shift`` (4-point Lagrange interpolation;
+    exact index shift for a whole number of samples)."""
+    k = int(np.floor(shift))
+    f = shift - k
+    i = rows + k
+    if abs(f) < 1e-12:
+        return col[i]
+    if f > 1 - 1e-12:
+        return col[i + 1]
+    a, b, c, d = col[i - 1], col[i], col[i + 1], col[i + 2]
+    return (-f * (f - 1) * (f - 2) / 6 * a + (f + 1) * (f - 1) * (f - 2) / 2 * b
+            - (f + 1) * f * (f - 2) / 2 * c + (f + 1) * f * (f - 1) / 6 * d)
+
+
 class _Prepared:
-    """A record filtered and differentiated at the full rate, ready for any model."""
+    """A record filtered and differentiated at the full rate; its parallel-filtered regressor
+    columns (full rate, computed once each) sampled at the rows of any decimation and delay."""
 
     def __init__(self, record: Record, cutoff: float | None = None):
         if record.u is None or record.y is None:
@@ -291,88 +401,116 @@ class _Prepared:
             raise DataError(f"{record.source or 'record'}: diagnose needs at least 500 samples, got {record.n}")
         self.record = record
         self.t = record.t
+        self.N = record.n
         self.Ts = record.Ts
         self.fs = 1 / self.Ts
         self.cutoff = float(cutoff or min(100.0, self.fs / 10))
         sos = signal.butter(4, self.cutoff, fs=self.fs, output="sos")
-        yf = signal.sosfiltfilt(sos, record.y)
+        yf = signal.sosfiltfilt(sos, np.asarray(record.y, float))
         sig = [yf]
         for _ in range(4):
             sig.append(np.gradient(sig[-1], self.Ts))
         self.signals = sig                      # pos, vel, acc, jerk, snap
         self.basis = (float(np.mean(yf)), float(max(np.ptp(yf) / 2, 1e-12)))
         self.u = np.asarray(record.u, float)
-        self._splines = None
         self.q_fit = max(1, int(round(self.fs / 100)))
         # delays searched: +-20 samples, and at least +-25 ms at fast sampling
         self.max_shift = int(min(max(20, np.ceil(0.025 / self.Ts)), 100))
-        self._cache = {}
+        self.long = self.N > LONG_RECORD
+        self._filtered = {}
+        self._cog = {}
         self.ev_rows = None                     # rows of the evidence data in use (None: all)
         self.fit_rows = None                    # rows of the q_fit data for friction models (None: all)
 
-    def shifted(self, tau: float):
-        if tau == 0:
-            return self.signals
-        if self._splines is None:
-            self._splines = [CubicSpline(self.t, s) for s in self.signals]
-        tt = np.clip(self.t + tau, self.t[0], self.t[-1])
-        return [s(tt) for s in self._splines]
-
-    def trim(self, q: int) -> int:
+    # ---- rows and filtered columns
+    def trim(self, q: int = 0) -> int:
         return max(50, 10 * self.q_fit) + self.max_shift + 2
 
-    def _decimate(self, X, q):
-        """Parallel filter with the q_fit decimation filter, trim, keep every q-th sample
-        (q a multiple of q_fit: the evidence data are the fit data thinned out)."""
-        Xf = _parallel_filter(X, self.q_fit)
+    def rows(self, q: int) -> np.ndarray:
         m = self.trim(q)
-        return Xf[m:len(Xf) - m:q]
-
-    def target(self, q: int) -> np.ndarray:
-        key = ("u", q)
-        if key not in self._cache:
-            self._cache[key] = self._decimate(self.u[:, None], q)[:, 0]
-        return self._cache[key]
+        return np.arange(m, self.N - m, q)
 
     def decimated_time(self, q):
-        m = self.trim(q)
-        return self.t[m:len(self.t) - m:q]
+        return self.t[self.rows(q)]
 
-    def design(self, effects, period, tau, q, eps=0.0):
-        names, X = _columns(effects, period, *self.shifted(tau), eps=eps, basis=self.basis)
-        return names, self._decimate(X, q)
+    def filtered(self, name: str, eps: float = 0.0, period: float | None = None) -> np.ndarray:
+        """The parallel-filtered column at the full rate (cached)."""
+        key = (name, eps if name == "coulomb" else 0.0, period if name.startswith("cogging") else None)
+        store = self._cog if key[2] is not None else self._filtered
+        if key not in store:
+            if key[2] is not None and len(store) > 16:
+                store.clear()
+            if name == "u":
+                col = self.u
+            else:
+                col = _raw_column(name, self.signals, eps, self.basis, period)
+            store[key] = _parallel_filter(col, self.q_fit)
+        return store[key]
+
+    def prefilter(self, names, eps_values=(0.0,)):
+        """Filter several fixed columns in one call (faster than one by one)."""
+        todo = [(n, e) for n in names for e in (eps_values if n == "coulomb" else (0.0,))
+                if (n, e if n == "coulomb" else 0.0, None) not in self._filtered]
+        for i in range(0, len(todo), 8):
+            chunk = todo[i:i + 8]
+            X = np.column_stack([self.u if n == "u" else _raw_column(n, self.signals, e, self.basis)
+                                 for n, e in chunk])
+            F = _parallel_filter(X, self.q_fit)
+            for j, (n, e) in enumerate(chunk):
+                self._filtered[(n, e if n == "coulomb" else 0.0, None)] = np.ascontiguousarray(F[:, j])
+
+    def target(self, q: int) -> np.ndarray:
+        return self.filtered("u")[self.rows(q)]
+
+    def design(self, names, q, tau=0.0, eps=0.0, period=None, rows=None) -> np.ndarray:
+        """Filtered columns ``names`` at the rows of decimation ``q`` (a subset ``rows`` of them),
+        evaluated at ``t + tau``."""
+        r = self.rows(q)
+        if rows is not None:
+            r = r[rows]
+        shift = tau / self.Ts
+        return np.column_stack([_cubic_at(self.filtered(n, eps, period), r, shift) for n in names])
 
     def motion(self, q, tau=0.0):
-        """Decimated (unfiltered-by-Chebyshev) position and velocity for plots."""
-        m = self.trim(q)
-        pos, vel = self.shifted(tau)[:2]
-        return pos[m:len(pos) - m:q], vel[m:len(vel) - m:q]
+        """Butterworth-filtered position and velocity at the rows of decimation ``q`` (for plots,
+        the stick rows and the quasi-stationary cogging columns)."""
+        r = self.rows(q)
+        return tuple(_cubic_at(s, r, tau / self.Ts) for s in self.signals[:2])
+
+    def cogging_approx(self, period, q, tau=0.0, rows=None) -> np.ndarray:
+        """Quasi-stationary filtered cogging columns: the line at |v| / P outside the pass band is 0."""
+        pos, vel = self.motion(q, tau)
+        if rows is not None:
+            pos, vel = pos[rows], vel[rows]
+        keep = np.abs(vel) / period < 0.8 * self.fs / (2 * self.q_fit)
+        ph = 2 * np.pi * pos / period
+        return np.column_stack([np.sin(ph) * keep, np.cos(ph) * keep])
 
 
 def _fit(prep: _Prepared, effects, period, tau, q=None, eps=0.0) -> Model:
     q = q or prep.q_fit
-    names, X = prep.design(effects, period, tau, q, eps)
-    u = prep.target(q)
+    names = _names(effects)
+    rows = None
     if prep.fit_rows is not None and q == prep.q_fit and any(e in _FRICTION for e in effects):
-        X, u = X[prep.fit_rows], u[prep.fit_rows]      # friction models: parameters from the moving samples
-    theta = np.linalg.lstsq(X, u, rcond=None)[0]
-    return Model(tuple(effects), period, tau, names, theta, eps, prep.basis)
+        rows = prep.fit_rows                     # friction models: parameters from the moving samples
+    X = prep.design(names, q, tau, eps, period, rows)
+    u = prep.target(q) if rows is None else prep.target(q)[rows]
+    est = _estimator(names).fit_r_factor(_r_of(X, u), X.shape[0])
+    theta = np.array([float(est.predict(n, [0.0])[0]) for n in names])
+    return Model(tuple(effects), period, tau, tuple(names), theta, eps, prep.basis)
+
+
+def _residual(prep: _Prepared, model: Model) -> np.ndarray:
+    q = prep.q_fit
+    X = prep.design(list(model.names), q, model.delay, model.eps, model.period)
+    return prep.target(q) - X @ model.theta
 
 
 def _metrics(prep: _Prepared, model: Model) -> dict:
-    q = prep.q_fit
-    names, X = prep.design(model.effects, model.period, model.delay, q, model.eps)
-    u = prep.target(q)
-    res = u - X @ model.theta
+    res = _residual(prep, model)
+    u = prep.target(prep.q_fit)
     return {"rms": float(np.sqrt(np.mean(res**2))),
             "relative_error": float(np.linalg.norm(res) / np.linalg.norm(u))}
-
-
-def _residual(prep: _Prepared, model: Model):
-    q = prep.q_fit
-    names, X = prep.design(model.effects, model.period, model.delay, q, model.eps)
-    u = prep.target(q)
-    return u - X @ model.theta
 
 
 def _independent(X_new: np.ndarray, X_old: np.ndarray) -> bool:
@@ -403,15 +541,18 @@ def _delay_grid(prep: _Prepared) -> np.ndarray:
     return prep.Ts * np.arange(-prep.max_shift, prep.max_shift + 0.5, 1.0)
 
 
+_RICH = [e for e in EFFECTS if e not in ("cogging", "delay", "position_dependent_force")]
+
+
 def _choose_q_evidence(prep: _Prepared) -> tuple[int, dict]:
-    rich = [e for e in EFFECTS if e not in ("cogging", "delay", "position_dependent_force")]
     lags = {}
+    names = _names(_RICH)
     for mult in _Q_MULTIPLES:
         q = prep.q_fit * mult
-        n = len(prep.decimated_time(q))
+        n = len(prep.rows(q))
         if n < _MIN_EVIDENCE_SAMPLES and lags:
             break
-        names, X = prep.design(rich, None, 0.0, q)
+        X = prep.design(names, q)
         u = prep.target(q)
         res = u - X @ np.linalg.lstsq(X, u, rcond=None)[0]
         lags[q] = _lag1(res)
@@ -436,17 +577,6 @@ def _refine(ev_of, xs, i, to_param):
         if -sol.fun > best_ev:
             best_x, best_ev = sol.x, -sol.fun
     return float(to_param(best_x)), float(best_ev)
-
-
-def _design(prep, effects, st, q):
-    """Evidence design matrix: the q-decimated columns, rows restricted to ``prep.ev_rows``."""
-    names, X = prep.design(effects, st["period"], st["tau"], q, st["eps"])
-    return names, (X if prep.ev_rows is None else X[prep.ev_rows])
-
-
-def _ev_target(prep, q):
-    u = prep.target(q)
-    return u if prep.ev_rows is None else u[prep.ev_rows]
 
 
 #: Once a friction term is in the model, evidence data with |velocity| below this fraction of the
@@ -524,59 +654,125 @@ def _cv_refined(design_of, x0, dx, u) -> float:
     return total
 
 
-def _score(prep, effects, st, q_ev, base_ev, candidate):
-    """Best evidence gain of ``candidate`` added to the model ``effects`` with settings ``st``
-    (period, tau, eps); returns (gain, search penalty, new settings, cross-validation ratio):
-    the ratio is the blocked-CV residual energy with the candidate (its searched parameter
-    chosen on the training blocks) over that without it."""
-    u = _ev_target(prep, q_ev)
-    X0 = _design(prep, effects, st, q_ev)[1]
+class _Step:
+    """The evidence data of one step of the search: rows, target, and the weight statistics of
+    the current model's columns with every fixed candidate's columns."""
+
+    def __init__(self, prep: _Prepared, effects, st, q_ev, candidates):
+        self.prep, self.effects, self.st, self.q = prep, list(effects), st, q_ev
+        self.u = prep.target(q_ev) if prep.ev_rows is None else prep.target(q_ev)[prep.ev_rows]
+        self.base = _names(effects)
+        extra = []
+        for c in candidates:
+            if c in ("cogging", "delay"):
+                continue
+            for n in _COLUMNS_OF[c]:
+                if n not in self.base and n not in extra and n != "coulomb":
+                    extra.append(n)
+        # the Coulomb column of every smoothing on the grid (one column per trial value)
+        vmax = float(np.max(np.abs(prep.signals[1])))
+        self.eps_trials = [e * vmax for e in _EPS_GRID] if "coulomb_friction" in candidates else []
+        self.cols = {n: (n, st["eps"]) for n in self.base + extra}
+        for e in self.eps_trials:
+            self.cols[f"coulomb@{e!r}"] = ("coulomb", e)
+        names = list(self.cols)
+        X = np.column_stack([self.column(*self.cols[n]) for n in names])
+        self.X = dict(zip(names, X.T))
+        self.stats = _Statistics(names, X, self.u)
+
+    def column(self, name, eps):
+        st, prep = self.st, self.prep
+        return prep.design([name], self.q, st["tau"], eps, st["period"], prep.ev_rows)[:, 0]
+
+    def keys(self, effects, eps) -> list:
+        out = []
+        for n in _names(effects):
+            if n == "coulomb" and "coulomb_friction" not in self.effects:
+                out.append(f"coulomb@{eps!r}")
+            else:
+                out.append(n)
+        return out
+
+    def matrix(self, keys) -> np.ndarray:
+        return np.column_stack([self.X[k] for k in keys])
+
+    def base_evidence(self) -> float:
+        return self.stats.evidence(self.base)
+
+
+def _score(step: _Step, candidate):
+    """Best evidence gain of ``candidate`` added to the model of ``step``; returns (gain, search
+    penalty, new settings, cross-validation ratio): the ratio is the blocked-CV residual energy
+    with the candidate (its searched parameter chosen on the training blocks) over that without it."""
+    prep, st, q_ev, u, effects = step.prep, step.st, step.q, step.u, step.effects
+    base_ev = step.base_evidence()
+    X0 = step.matrix(step.base)
     cv0 = _cv_sse([X0], u)
+    names0 = list(step.base)
     if candidate == "cogging":
         grid = _period_grid(prep)
         if grid.size == 0:
             return -np.inf, 0.0, st, np.inf
-        pos = prep.shifted(st["tau"])[0]
+        approx = prep.long
+        names1 = names0 + ["cogging_sin", "cogging_cos"]
+
+        def cog(P):
+            if approx:
+                return prep.cogging_approx(P, q_ev, st["tau"], prep.ev_rows)
+            return prep.design(["cogging_sin", "cogging_cos"], q_ev, st["tau"], period=P, rows=prep.ev_rows)
 
         def design_of(P):
-            Xc = prep._decimate(np.column_stack([np.sin(2 * np.pi * pos / P), np.cos(2 * np.pi * pos / P)]), q_ev)
-            if prep.ev_rows is not None:
-                Xc = Xc[prep.ev_rows]
-            return np.hstack([X0, Xc])
+            return np.hstack([X0, cog(P)])
 
-        designs = [design_of(P) for P in grid]
-        # the evidence (an iterative optimisation) only at the periods with the least residual
-        sse = np.array([np.sum((u - X @ np.linalg.lstsq(X, u, rcond=None)[0]) ** 2) for X in designs])
+        def ev_of(P):
+            return evidence(design_of(P), u, names1)
+
+        # screen: residual energy of every grid period by projection on the current model
+        screen = np.arange(len(u)) if len(u) <= _SCREEN_ROWS else np.linspace(0, len(u) - 1, _SCREEN_ROWS).astype(int)
+        Q0, _ = np.linalg.qr(X0[screen])
+        r = u[screen] - Q0 @ (Q0.T @ u[screen])
+        sse = np.empty(grid.size)
+        for i, P in enumerate(grid):
+            C = cog(P)[screen]
+            C = C - Q0 @ (Q0.T @ C)
+            b = C.T @ r
+            G = C.T @ C
+            try:
+                sse[i] = r @ r - b @ np.linalg.solve(G, b)
+            except np.linalg.LinAlgError:
+                sse[i] = r @ r
         top = np.argsort(sse)[:_EVIDENCE_TOP]
         evs = np.full(grid.size, -np.inf)
-        evs[top] = [log_evidence(designs[i], u) for i in top]
-        P_best, ev_best = _refine(lambda P: log_evidence(design_of(P), u), 1 / grid, int(np.argmax(evs)),
-                                  lambda k: 1 / k)
+        evs[top] = [ev_of(grid[i]) for i in top]
+        P_best, ev_best = _refine(ev_of, 1 / grid, int(np.argmax(evs)), lambda k: 1 / k)
         # cross-validation: on each fold the period is refined near the best grid period by the
         # training residual (the grid is too coarse to keep the phase over held-out positions)
-        dk = abs(1 / grid[0] - 1 / grid[1]) if grid.size > 1 else 0.5 / float(np.ptp(pos))
+        dk = abs(1 / grid[0] - 1 / grid[1]) if grid.size > 1 else 0.5 / float(np.ptp(prep.signals[0]))
         cv1 = _cv_refined(lambda k: design_of(1 / k), 1 / P_best, dk, u)
         return ev_best - base_ev, float(np.log(grid.size)), dict(st, period=P_best), cv1 / cv0
     if candidate == "delay":
         grid = _delay_grid(prep)
-        designs = [_design(prep, effects, dict(st, tau=float(d)), q_ev)[1] for d in grid]
-        evs = np.array([log_evidence(X, u) for X in designs])
-        d_best, ev_best = _refine(lambda d: log_evidence(_design(prep, effects, dict(st, tau=float(d)), q_ev)[1], u),
-                                  grid, int(np.argmax(evs)), lambda x: x)
-        cv1 = _cv_refined(lambda d: _design(prep, effects, dict(st, tau=float(d)), q_ev)[1], d_best, prep.Ts, u)
+
+        def design_at(d):
+            return prep.design(names0, q_ev, float(d), st["eps"], st["period"], prep.ev_rows)
+
+        evs = np.array([evidence(design_at(d), u, names0) for d in grid])
+        d_best, ev_best = _refine(lambda d: evidence(design_at(d), u, names0), grid, int(np.argmax(evs)),
+                                  lambda x: x)
+        cv1 = _cv_refined(design_at, d_best, prep.Ts, u)
         return ev_best - base_ev, float(np.log(grid.size)), dict(st, tau=float(d_best)), cv1 / cv0
     trials = [st]
     if candidate == "coulomb_friction":
-        vmax = float(np.max(np.abs(prep.signals[1])))
-        trials = [dict(st, eps=e * vmax) for e in _EPS_GRID]
+        trials = [dict(st, eps=e) for e in step.eps_trials]
     best = (-np.inf, st)
     designs = []
     for trial in trials:
-        X1 = _design(prep, list(effects) + [candidate], trial, q_ev)[1]
+        keys = step.keys(effects + [candidate], trial["eps"])
+        X1 = step.matrix(keys)
         if not _independent(X1[:, X0.shape[1]:], X0):
             continue
         designs.append(X1)
-        ev = log_evidence(X1, u)
+        ev = step.stats.evidence(keys)
         if ev > best[0]:
             best = (ev, trial)
     ratio = _cv_sse(designs, u) / cv0 if designs else np.inf
@@ -588,26 +784,42 @@ def _score(prep, effects, st, q_ev, base_ev, candidate):
 # --------------------------------------------------------------------------
 
 
-@dataclass
+@dataclass(frozen=True)
 class DiagnosisResult:
-    """Outcome of :func:`diagnose`; ``to_dict()`` is the command line's JSON."""
+    """Outcome of :func:`diagnose` (immutable; every field set at construction).
+
+    ``to_dict()`` is the command line's JSON; ``spec()`` the feedforward model spec of the final
+    model (the ``identify --model`` format, ``"integrations": 2``) and ``parameters()`` its fitted
+    constant parameters by term name.
+    """
 
     baseline: Model
     final: Model
-    steps: list
+    step_models: tuple
+    steps: tuple
     before: dict
     after: dict
     q_fit: int
     q_evidence: int
     lag1: dict
     cutoff: float
+    baseline_terms: tuple
+    baseline_snap_evidence: float
     validation: dict | None = None
-    candidates: list = field(default_factory=list)
-    _prep: _Prepared | None = field(default=None, repr=False)
+    candidates: tuple = ()
+    _prep: _Prepared | None = field(default=None, repr=False, compare=False)
 
     @property
     def effects(self) -> list:
         return [s["effect"] for s in self.steps]
+
+    def spec(self) -> dict:
+        """The final model as a feedforward model spec (JSON-able dict)."""
+        return self.final.spec()
+
+    def parameters(self) -> dict:
+        """Fitted constant parameters of the final model by term name (lists for multi-column terms)."""
+        return self.final.term_parameters()
 
     def to_dict(self) -> dict:
         out = {
@@ -617,15 +829,18 @@ class DiagnosisResult:
             "rms_before": self.before["rms"], "rms_after": self.after["rms"],
             "relative_error_before": self.before["relative_error"],
             "relative_error_after": self.after["relative_error"],
-            "baseline_terms": list(getattr(self, "baseline_terms", ["velocity", "acceleration"])),
-            "baseline_snap_evidence": getattr(self, "snap_gain", None),
+            "baseline_terms": list(self.baseline_terms),
+            "baseline_snap_evidence": self.baseline_snap_evidence,
             "baseline_parameters": self.baseline.parameters(),
             "final_parameters": self.final.parameters(),
+            "model": self.spec(),
+            "model_parameters": self.parameters(),
             "settings": {"lowpass_cutoff_hz": self.cutoff, "q_fit": self.q_fit,
                          "q_evidence": self.q_evidence, "threshold_nats": THRESHOLD,
                          "cv_folds": CV_FOLDS, "cv_max_ratio": CV_MAX_RATIO, "stick_fraction": STICK_FRACTION,
-                         "lag1_by_q": {str(k): v for k, v in self.lag1.items()}},
-            "candidates": self.candidates,
+                         "lag1_by_q": {str(k): v for k, v in self.lag1.items()},
+                         "evidence": "KernelEstimator, constant kernel per column"},
+            "candidates": [dict(c) for c in self.candidates],
         }
         if self.validation is not None:
             out["validation"] = dict(self.validation)
@@ -665,14 +880,15 @@ class DiagnosisResult:
         pos, vel = prep.motion(prep.q_fit)
         return t, pos, vel, _residual(prep, self.baseline), _residual(prep, self.final)
 
-    def step_residuals(self):
-        """(t, [residual of the baseline, after step 1, ...]) on the q_fit data."""
-        prep = self._prep
-        models = [self.baseline] + list(getattr(self, "step_models", []))
+    def step_residuals(self, record: Record | None = None):
+        """(t, [residual of the baseline, after step 1, ...]) on the q_fit data of the diagnosed
+        record, or of another ``record`` with the same parameters."""
+        prep = self._prep if record is None else _Prepared(record, self.cutoff)
+        models = [self.baseline] + list(self.step_models)
         return prep.decimated_time(prep.q_fit), [_residual(prep, m) for m in models]
 
-    def plot_steps(self, path=None, validation: Record | None = None):
-        """Residual of the baseline and after each step vs time (one row per model); with
+    def plot_steps(self, validation: Record | None = None):
+        """Figure: residual of the baseline and after each step vs time (one row per model); with
         ``validation``, a second column shows the same models applied to it."""
         from matplotlib.figure import Figure
 
@@ -683,9 +899,7 @@ class DiagnosisResult:
         ax = fig.subplots(len(res), cols, sharex=True, sharey=True, squeeze=False)
         vres = []
         if validation is not None:
-            vprep = _Prepared(validation, self.cutoff)
-            tv = vprep.decimated_time(vprep.q_fit)
-            vres = [_residual(vprep, m) for m in [self.baseline] + list(getattr(self, "step_models", []))]
+            tv, vres = self.step_residuals(validation)
         for i, r in enumerate(res):
             ax[i, 0].plot(t, r, lw=0.5, color="C0")
             ax[i, 0].set_ylabel("res. [N]")
@@ -701,12 +915,10 @@ class DiagnosisResult:
         if vres:
             ax[0, 1].set_title("validation data (parameters from estimation)")
         fig.tight_layout()
-        if path is not None:
-            fig.savefig(path, dpi=110, format="png")
         return fig
 
-    def plot(self, path=None):
-        """Residual before/after vs time, velocity, position and its spectrum; PNG at ``path``."""
+    def plot(self):
+        """Figure: residual before/after vs time, velocity, position and its spectrum."""
         from matplotlib.figure import Figure
 
         t, pos, vel, rb, ra = self.residuals()
@@ -730,8 +942,6 @@ class DiagnosisResult:
             ax[1, 1].semilogy(f[1:], p[1:])
         ax[1, 1].set(xlabel="frequency [Hz]", ylabel="PSD [N$^2$/Hz]")
         fig.tight_layout()
-        if path is not None:
-            fig.savefig(path, dpi=110, format="png")
         return fig
 
 
@@ -751,30 +961,33 @@ def diagnose(record: Record, validation: Record | None = None, *, threshold: flo
     prep = _Prepared(record, cutoff)
     if np.ptp(prep.signals[0]) <= 0:
         raise DataError(f"{record.source or 'record'}: the position y does not move")
+    vmax = float(np.max(np.abs(prep.signals[1])))
+    prep.prefilter(["u"] + _names(list(_COLUMNS_OF)[:5] + ["position_dependent_force"]),
+                   eps_values=[e * vmax for e in _EPS_GRID])
     q_ev, lags = _choose_q_evidence(prep)
-    u_ev = prep.target(q_ev)
     st = {"period": None, "tau": 0.0, "eps": 0.0}
     # the paper's structure: velocity + acceleration, plus the snap term when the evidence supports it
     base_effects = []
-    ev0 = log_evidence(_design(prep, [], st, q_ev)[1], u_ev)
-    snap_gain = log_evidence(_design(prep, ["snap"], st, q_ev)[1], u_ev) - ev0
+    step0 = _Step(prep, [], st, q_ev, ["snap"])
+    snap_gain = step0.stats.evidence(_names(["snap"])) - step0.base_evidence()
     if snap_gain > threshold:
         base_effects = ["snap"]
     current = list(base_effects)
     baseline = _fit(prep, current, None, 0.0)
     before = _metrics(prep, baseline)
-    steps, table, history = [], [], []
+    steps, table, history, step_models = [], [], [], []
     model = baseline
     candidates = [e for e in effects if e not in current]
     for _ in range(max_steps):
-        base_ev = log_evidence(_design(prep, current, st, q_ev)[1], u_ev)
-        scores = {c: _score(prep, current, st, q_ev, base_ev, c) for c in candidates if c not in current}
+        todo = [c for c in candidates if c not in current]
+        if not todo:
+            break
+        step = _Step(prep, current, st, q_ev, todo)
+        scores = {c: _score(step, c) for c in todo}
         table.append({c: {"gain": float(sc[0]) if np.isfinite(sc[0]) else None, "penalty": sc[1],
                           "cv_ratio": float(sc[3]) if np.isfinite(sc[3]) else None,
                           **_searched(c, sc[2])}
                       for c, sc in scores.items()})
-        if not scores:
-            break
         # candidates that pass the evidence threshold, best first; the first one that also lowers
         # the held-out (blocked cross-validation) residual is added
         ranked = sorted((c for c in scores if np.isfinite(scores[c][0]) and scores[c][0] - scores[c][1] > threshold),
@@ -791,14 +1004,16 @@ def diagnose(record: Record, validation: Record | None = None, *, threshold: flo
             if rows.sum() >= max(_MIN_EVIDENCE_SAMPLES // 2, 10 * CV_FOLDS):   # else: too little motion to exclude rest
                 prep.ev_rows = rows
                 prep.fit_rows = _moving_rows(prep, prep.q_fit)
-                u_ev = _ev_target(prep, q_ev)
         model = _fit(prep, current, st["period"], st["tau"], eps=st["eps"])
         history.append((list(current), dict(st)))
+        step_models.append(model)
         m = _metrics(prep, model)
         steps.append({"effect": best, "evidence": float(gain), "search_penalty": penalty,
                       "cv_ratio": float(cv_ratio),
                       "parameters": model.parameters(), "rms": m["rms"],
                       "relative_error": m["relative_error"]})
+    # models fitted before the stick rows were set are refitted as the final data define them
+    step_models = [_fit(prep, eff, stk["period"], stk["tau"], eps=stk["eps"]) for eff, stk in history]
     after = _metrics(prep, model)
     val = None
     if validation is not None:
@@ -806,22 +1021,18 @@ def diagnose(record: Record, validation: Record | None = None, *, threshold: flo
         vb, va = _metrics(vprep, baseline), _metrics(vprep, model)
         val = {"rms_before": vb["rms"], "rms_after": va["rms"],
                "relative_error_before": vb["relative_error"], "relative_error_after": va["relative_error"]}
-        for s, (eff, stk) in zip(steps, history):
-            mk = _fit(prep, eff, stk["period"], stk["tau"], eps=stk["eps"])
-            s["validation_relative_error"] = _metrics(vprep, mk)["relative_error"]
-            s["validation_rms"] = _metrics(vprep, mk)["rms"]
-    result = DiagnosisResult(baseline, model, steps, before, after, prep.q_fit, q_ev, lags, prep.cutoff,
-                             val, table, prep)
-    result.step_models = [_fit(prep, eff, stk["period"], stk["tau"], eps=stk["eps"]) for eff, stk in history]
-    result.baseline_terms = ["velocity", "acceleration"] + (["snap"] if base_effects else [])
-    result.snap_gain = float(snap_gain)
-    return result
-
+        for s, mk in zip(steps, step_models):
+            mv = _metrics(vprep, mk)
+            s["validation_relative_error"] = mv["relative_error"]
+            s["validation_rms"] = mv["rms"]
+    return DiagnosisResult(baseline, model, tuple(step_models), tuple(steps), before, after, prep.q_fit, q_ev,
+                           lags, prep.cutoff, tuple(["velocity", "acceleration"] + (["snap"] if base_effects else [])),
+                           float(snap_gain), val, tuple(table), prep)
 
 
 def refit(record: Record, effects, period=None, delay=0.0, cutoff=None, q=None, eps=0.0):
-    """Fit a given model structure to ``record`` (least squares on the q_fit data); returns
-    (Model, metrics)."""
+    """Fit a given model structure to ``record`` (the constant-kernel estimator on the q_fit
+    data); returns (Model, metrics)."""
     prep = _Prepared(record, cutoff)
     model = _fit(prep, list(effects), period, delay, q, eps)
     return model, _metrics(prep, model)
@@ -868,8 +1079,6 @@ def emps_paths(directory: str | None = None) -> dict:
 
 def load_emps(which: str = "estimation", directory: str | None = None) -> Record:
     """An EMPS recording as a Record: u = gtau * vir, y = rho = qm, r = qg."""
-    import scipy.io as sio
-
     if which not in _EMPS_FILES:
         raise LpvffError(f"which must be 'estimation' or 'validation', got {which!r}")
     path = emps_paths(directory)[which]
@@ -879,8 +1088,8 @@ def load_emps(which: str = "estimation", directory: str | None = None) -> Record
     return Record(t=get("t"), r=get("qg"), rho=get("qm"), u=u, y=get("qm"), source=path)
 
 
-def plot_tracking(t, errors: dict, path=None):
-    """Closed-loop tracking errors ``{label: e(t)}`` [m] in one panel."""
+def plot_tracking(t, errors: dict):
+    """Figure: closed-loop tracking errors ``{label: e(t)}`` [m] in one panel."""
     from matplotlib.figure import Figure
 
     fig = Figure(figsize=(9, 3.2))
@@ -890,8 +1099,6 @@ def plot_tracking(t, errors: dict, path=None):
     ax.set(xlabel="time [s]", ylabel="tracking error [um]")
     ax.legend(fontsize=8)
     fig.tight_layout()
-    if path is not None:
-        fig.savefig(path, dpi=110, format="png")
     return fig
 
 
@@ -967,9 +1174,6 @@ def robustness_sweep(names=None, seed: int = 11, closed_loop: bool = True):
     diagnose it, and return rows ``{case, expected, effects, parameter, rel_before, rel_after}``;
     with ``closed_loop`` also the RMS tracking error of the same plant (same noise) with the
     baseline and with the diagnosed feedforward (``tracking_before``, ``tracking_after``)."""
-    from lpvff.simulation import simulate
-    from lpvff.trajectory import Bounds, multi_move
-
     rows = []
     for name, Ts, wp, b, sigma, spec, expected in _sweep_cases():
         if names is not None and name not in names:
