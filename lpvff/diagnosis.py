@@ -100,12 +100,10 @@ from lpvff.dataio import Record
 from lpvff.errors import DataError, LpvffError
 from lpvff.estimator import KernelEstimator
 from lpvff.kernels import ConstantKernel
-from lpvff.simulation import simulate
-from lpvff.trajectory import Bounds, multi_move
 
 __all__ = [
     "diagnose", "DiagnosisResult", "Model", "evidence", "load_emps", "emps_paths", "refit", "evaluate",
-    "EFFECTS", "THRESHOLD", "PUBLISHED_EMPS", "ModelFeedforward", "robustness_sweep",
+    "EFFECTS", "THRESHOLD", "PUBLISHED_EMPS", "ModelFeedforward", "plot_tracking",
 ]
 
 #: Evidence threshold [nats] after the search penalty.
@@ -116,7 +114,7 @@ EFFECTS = ("coulomb_friction", "force_offset", "asymmetric_friction", "jerk", "s
 #: Degree of the Legendre expansion of a position-dependent force (constant excluded: that is the offset).
 POSITION_DEGREE = 4
 #: Records longer than this (samples) search the cogging period on quasi-stationary columns.
-LONG_RECORD = 200_000
+LONG_RECORD = 50_000
 #: The published EMPS reference models (Janot, Gautier, Brunot 2019).
 PUBLISHED_EMPS = {
     "symmetric": {"M": 95.1089, "Fv": 203.5034, "Fc": 20.3935, "offset": -3.1648,
@@ -477,13 +475,11 @@ class _Prepared:
         r = self.rows(q)
         return tuple(_cubic_at(s, r, tau / self.Ts) for s in self.signals[:2])
 
-    def cogging_approx(self, period, q, tau=0.0, rows=None) -> np.ndarray:
-        """Quasi-stationary filtered cogging columns: the line at |v| / P outside the pass band is 0."""
-        pos, vel = self.motion(q, tau)
-        if rows is not None:
-            pos, vel = pos[rows], vel[rows]
-        keep = np.abs(vel) / period < 0.8 * self.fs / (2 * self.q_fit)
-        ph = 2 * np.pi * pos / period
+    def cogging_approx(self, period, pos, speed) -> np.ndarray:
+        """Quasi-stationary filtered cogging columns at samples with position ``pos`` and speed
+        ``|vel|``: the line at ``|vel| / P`` outside the filter's pass band is 0."""
+        keep = speed < period * 0.8 * self.fs / (2 * self.q_fit)
+        ph = (2 * np.pi / period) * pos
         return np.column_stack([np.sin(ph) * keep, np.cos(ph) * keep])
 
 
@@ -715,11 +711,19 @@ def _score(step: _Step, candidate):
             return -np.inf, 0.0, st, np.inf
         approx = prep.long
         names1 = names0 + ["cogging_sin", "cogging_cos"]
+        screen = np.arange(len(u)) if len(u) <= _SCREEN_ROWS else np.linspace(0, len(u) - 1, _SCREEN_ROWS).astype(int)
+        if approx:
+            pos_ev, vel_ev = prep.motion(q_ev, st["tau"])
+            if prep.ev_rows is not None:
+                pos_ev, vel_ev = pos_ev[prep.ev_rows], vel_ev[prep.ev_rows]
+            speed_ev = np.abs(vel_ev)
 
-        def cog(P):
+        def cog(P, sub=None):
             if approx:
-                return prep.cogging_approx(P, q_ev, st["tau"], prep.ev_rows)
-            return prep.design(["cogging_sin", "cogging_cos"], q_ev, st["tau"], period=P, rows=prep.ev_rows)
+                return (prep.cogging_approx(P, pos_ev, speed_ev) if sub is None
+                        else prep.cogging_approx(P, pos_ev[sub], speed_ev[sub]))
+            C = prep.design(["cogging_sin", "cogging_cos"], q_ev, st["tau"], period=P, rows=prep.ev_rows)
+            return C if sub is None else C[sub]
 
         def design_of(P):
             return np.hstack([X0, cog(P)])
@@ -728,12 +732,11 @@ def _score(step: _Step, candidate):
             return evidence(design_of(P), u, names1)
 
         # screen: residual energy of every grid period by projection on the current model
-        screen = np.arange(len(u)) if len(u) <= _SCREEN_ROWS else np.linspace(0, len(u) - 1, _SCREEN_ROWS).astype(int)
         Q0, _ = np.linalg.qr(X0[screen])
         r = u[screen] - Q0 @ (Q0.T @ u[screen])
         sse = np.empty(grid.size)
         for i, P in enumerate(grid):
-            C = cog(P)[screen]
+            C = cog(P, screen)
             C = C - Q0 @ (Q0.T @ C)
             b = C.T @ r
             G = C.T @ C
@@ -1100,100 +1103,3 @@ def plot_tracking(t, errors: dict):
     ax.legend(fontsize=8)
     fig.tight_layout()
     return fig
-
-
-# --------------------------------------------------------------------------
-# robustness sweep (simulated plant, settings the identification is not told)
-# --------------------------------------------------------------------------
-
-
-def _sweep_cases():
-    """(name, Ts, waypoints, bounds (v, a, j, d), noise std, effect spec, expected first effect)."""
-    B0, B1 = (0.5, 1, 4, 16), (0.3, 2, 10, 100)
-    two, one, five = [0.2, 0.8, 0.3], [0.2, 0.8], [0.1, 0.9, 0.4, 0.6, 0.2]
-    return [
-        ("clean, noise 0", 2e-3, two, B0, 0, {}, "none"),
-        ("clean, noise 1e-8", 2e-3, two, B0, 1e-8, {}, "none"),
-        ("clean, noise 1e-7", 2e-3, two, B0, 1e-7, {}, "none"),
-        ("clean, noise 1e-6", 2e-3, two, B0, 1e-6, {}, "none"),
-        ("clean, noise 0, Ts 1 ms", 1e-3, two, B0, 0, {}, "none"),
-        ("clean, noise 1e-7, Ts 1 ms", 1e-3, two, B0, 1e-7, {}, "none"),
-        ("clean, noise 1e-7, Ts 0.5 ms, 1 move", 5e-4, one, B0, 1e-7, {}, "none"),
-        ("clean, noise 1e-7, 1 move", 2e-3, one, B0, 1e-7, {}, "none"),
-        ("clean, noise 1e-7, Ts 1 ms, 4 moves", 1e-3, five, B1, 1e-7, {}, "none"),
-        ("clean, noise 1e-6, Ts 1 ms, 4 moves", 1e-3, five, B1, 1e-6, {}, "none"),
-        ("clean, noise 1e-8, Ts 0.5 ms, 1 move", 5e-4, one, B0, 1e-8, {}, "none"),
-        ("Coulomb 0.05 N", 2e-3, two, B0, 1e-7, {"coulomb": 0.05}, "coulomb_friction"),
-        ("Coulomb 0.05 N, noise 1e-6", 2e-3, two, B0, 1e-6, {"coulomb": 0.05}, "coulomb_friction"),
-        ("Coulomb 2 N, Ts 1 ms", 1e-3, two, B0, 1e-7, {"coulomb": 2.0}, "coulomb_friction"),
-        ("Coulomb 0.3 N, Ts 1 ms, 4 moves, noise 1e-6", 1e-3, five, B1, 1e-6, {"coulomb": 0.3}, "coulomb_friction"),
-        ("Coulomb 0.5 N, Ts 1 ms, 1 move", 1e-3, one, B0, 1e-7, {"coulomb": 0.5}, "coulomb_friction"),
-        ("Coulomb 0.3 N, sign (stick)", 2e-3, two, B0, 1e-7, {"coulomb_sign": 0.3}, "coulomb_friction"),
-        ("Coulomb 1 N, Ts 0.5 ms, noise 1e-8", 5e-4, two, B0, 1e-8, {"coulomb": 1.0}, "coulomb_friction"),
-        ("offset 0.05 N", 2e-3, two, B0, 1e-7, {"offset": 0.05}, "force_offset"),
-        ("offset 0.05 N, noise 1e-6", 2e-3, two, B0, 1e-6, {"offset": 0.05}, "force_offset"),
-        ("offset 1 N, Ts 1 ms, 1 move", 1e-3, one, B0, 1e-7, {"offset": 1.0}, "force_offset"),
-        ("offset 0.3 N, Ts 1 ms, 4 moves, noise 0", 1e-3, five, B1, 0, {"offset": 0.3}, "force_offset"),
-        ("cogging 0.05 N / 5 mm, Ts 1 ms", 1e-3, two, B0, 1e-7, {"cogging": (0.05, 0.005)}, "cogging"),
-        ("cogging 0.5 N / 100 mm", 2e-3, two, B0, 1e-7, {"cogging": (0.5, 0.1)}, "cogging"),
-        ("cogging 0.2 N / 20 mm, Ts 1 ms, 4 moves, noise 1e-8", 1e-3, five, B1, 1e-8,
-         {"cogging": (0.2, 0.02)}, "cogging"),
-        ("cogging 0.05 N / 100 mm, noise 1e-6", 2e-3, two, B0, 1e-6, {"cogging": (0.05, 0.1)}, "cogging"),
-        ("cogging 0.1 N / 10 mm on the load, 1 move", 2e-3, one, B0, 1e-7, {"cogging_load": (0.1, 0.01)}, "cogging"),
-        ("cogging 0.3 N / 50 mm, Ts 0.5 ms", 5e-4, two, B0, 1e-7, {"cogging": (0.3, 0.05)}, "cogging"),
-        ("delay 1 ms, Ts 1 ms", 1e-3, two, B0, 1e-7, {"delay": 1e-3}, "delay"),
-        ("delay 1 ms, Ts 2 ms", 2e-3, two, B0, 1e-7, {"delay": 1e-3}, "delay"),
-        ("delay 4 ms", 2e-3, two, B0, 1e-7, {"delay": 4e-3}, "delay"),
-        ("delay 2 ms, 4 moves, noise 1e-6", 2e-3, five, B1, 1e-6, {"delay": 2e-3}, "delay"),
-        ("delay 6 ms, Ts 0.5 ms, 1 move, noise 1e-8", 5e-4, one, B0, 1e-8, {"delay": 6e-3}, "delay"),
-        ("delay 10 ms, Ts 1 ms, 1 move", 1e-3, one, B0, 1e-7, {"delay": 10e-3}, "delay"),
-    ]
-
-
-def _sweep_disturbance(spec):
-    """Force on mass 1 ``f(t, x)`` (x = [x1, x2, v1, v2]) and the input delay of an effect spec."""
-    kw = {}
-    for key, val in spec.items():
-        if key == "coulomb":
-            kw["disturbance"] = lambda t, x, F=val: -F * np.tanh(x[2] / 1e-3)
-        elif key == "coulomb_sign":
-            kw["disturbance"] = lambda t, x, F=val: -F * np.sign(x[2])
-        elif key == "offset":
-            kw["disturbance"] = lambda t, x, F=val: F * np.ones(x.shape[1])
-        elif key == "cogging":
-            kw["disturbance"] = lambda t, x, A=val[0], P=val[1]: A * np.sin(2 * np.pi * x[0] / P)
-        elif key == "cogging_load":
-            kw["disturbance"] = lambda t, x, A=val[0], P=val[1]: A * np.sin(2 * np.pi * x[1] / P)
-        elif key == "delay":
-            kw["input_delay"] = val
-    return kw
-
-
-def robustness_sweep(names=None, seed: int = 11, closed_loop: bool = True):
-    """Simulate each case of the robustness sweep (feedback only; RK4 with 2-4 substeps),
-    diagnose it, and return rows ``{case, expected, effects, parameter, rel_before, rel_after}``;
-    with ``closed_loop`` also the RMS tracking error of the same plant (same noise) with the
-    baseline and with the diagnosed feedforward (``tracking_before``, ``tracking_after``)."""
-    rows = []
-    for name, Ts, wp, b, sigma, spec, expected in _sweep_cases():
-        if names is not None and name not in names:
-            continue
-        traj = multi_move(wp, Bounds(*b), Ts=Ts, dwell=0.2)
-        n = int(round(traj.duration / Ts)) + 1
-        noise = sigma * np.random.default_rng(seed).standard_normal(n)
-        kw = dict(Ts=Ts, substeps=2 if Ts < 2e-3 else 4, noise=noise, **_sweep_disturbance(spec))
-        data = simulate(traj, **kw)
-        result = diagnose(Record(**data.as_columns()))
-        out = result.to_dict()
-        par = out["steps"][0]["parameters"] if out["steps"] else {}
-        text = {"coulomb_friction": lambda: f"Fc = {par['coulomb']:.3g} N",
-                "force_offset": lambda: f"offset = {par['offset']:.3g} N",
-                "cogging": lambda: f"P = {1e3 * par['period']:.4g} mm, A = {par['cogging_amplitude']:.3g} N",
-                "delay": lambda: f"tau = {1e3 * par['delay']:.4g} ms"}.get(out["effect"], lambda: "")()
-        rows.append({"case": name, "expected": expected, "effects": out["effects"], "parameter": text,
-                     "rel_before": out["relative_error_before"], "rel_after": out["relative_error_after"]})
-        if closed_loop:
-            before, after = result.simulation_feedforwards()
-            rows[-1]["tracking_before"] = simulate(traj, before, **kw).rms_error()
-            rows[-1]["tracking_after"] = simulate(traj, after, **kw).rms_error()
-    return rows
