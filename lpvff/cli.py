@@ -413,7 +413,7 @@ def cmd_diagnose(args) -> int:
         if ff_path:
             outputs.stage_text(ff_path, csv_text)
         if plot_path:
-            outputs.stage_with(plot_path, result.plot)
+            outputs.stage_with(plot_path, lambda path: result.plot().savefig(path, dpi=110, format="png"))
         outputs.commit()
     finally:
         outputs.discard()

@@ -109,9 +109,14 @@ class FakeDiagnosis:
         n = reference.n if self.ff_len is None else self.ff_len
         return reference.t[:n], np.ones(n), 2 * np.ones(n)
 
-    def plot(self, path):
+    def plot(self):
         if self.fail_plot:
             raise ValueError("cannot draw the figure")
+        return FakeFigure()
+
+
+class FakeFigure:
+    def savefig(self, path, **kw):
         with open(path, "wb") as f:
             f.write(b"\x89PNG fake")
 

@@ -2,6 +2,9 @@
 data (found, named, quantified, compensated), silence on data without an effect, and the
 published EMPS inverse-model numbers."""
 
+import dataclasses
+import json
+
 import numpy as np
 import pytest
 
@@ -19,21 +22,27 @@ FC, F0, A_COG, P_COG, DELAY, K_POS = 0.3, 0.2, 0.2, 0.05, 4e-3, 1.0
 
 
 def dense_log_evidence(X, y, s2, v):
-    """log N(y; 0, s2 I + X diag(v) X^T) on unit-RMS scaled y and columns (the module's convention)."""
-    ys = y / np.sqrt(np.mean(y**2))
-    Xs = X / np.sqrt(np.mean(X**2, axis=0))
-    C = s2 * np.eye(len(y)) + (Xs * v) @ Xs.T
+    """log N(y; 0, s2 I + X diag(v) X^T) in physical units: noise variance s2, prior variances v."""
+    C = s2 * np.eye(len(y)) + (X * v) @ X.T
     _, logdet = np.linalg.slogdet(C)
-    ll = -0.5 * (logdet + ys @ np.linalg.solve(C, ys) + len(y) * np.log(2 * np.pi))
-    return ll - len(y) * np.log(np.sqrt(np.mean(y**2)))
+    return -0.5 * (logdet + y @ np.linalg.solve(C, y) + len(y) * np.log(2 * np.pi))
 
 
-def test_evidence_matches_dense_gaussian_and_is_a_maximum():
+def _tuned(est, names):
+    hp = est.hyperparameters()
+    return hp["noise_variance"], np.array([hp[f"{n}_variance"] for n in names])
+
+
+def test_evidence_is_the_estimators_and_matches_dense_gaussian_at_a_maximum():
+    """diagnose's evidence is KernelEstimator's log marginal likelihood (constant kernel per column,
+    physical units): it equals the dense Gaussian formula at the tuned hyperparameters, which are a
+    maximum of that formula."""
     rng = np.random.default_rng(0)
-    X = rng.normal(size=(120, 3))
-    y = 2 * X[:, 0] - 0.3 * X[:, 1] + 0.5 * rng.normal(size=120)
-    value, det = D.log_evidence(X, y, return_details=True)
-    s2, v = det["noise_variance"], det["prior_variances"]
+    X = rng.normal(size=(120, 3)) * [1.0, 30.0, 0.01]
+    y = 2 * X[:, 0] - 0.3 * X[:, 1] / 30 + 0.5 * rng.normal(size=120)
+    names = ["a", "b", "c"]
+    value, est = D.evidence(X, y, names, return_estimator=True)
+    s2, v = _tuned(est, names)
     assert value == pytest.approx(dense_log_evidence(X, y, s2, v), abs=1e-8)
     # a stationary point: perturbing any hyperparameter lowers the evidence
     for k in range(4):
@@ -43,20 +52,41 @@ def test_evidence_matches_dense_gaussian_and_is_a_maximum():
                 s2p = s2 * f
             else:
                 vp[k - 1] *= f
-            assert dense_log_evidence(X, y, s2p, vp) <= value + 1e-9
+            assert dense_log_evidence(X, y, s2p, vp) <= value + 1e-6   # L-BFGS-B's tolerance
+    # the same from samples: KernelEstimator.fit on the columns gives the same evidence
+    fitted = D._estimator(names).fit(np.zeros(120), {n: X[:, j] for j, n in enumerate(names)}, y)
+    assert fitted.log_marginal_likelihood_physical() == pytest.approx(value, abs=1e-6)
+
+
+def test_evidence_of_a_subset_from_the_weight_statistics():
+    """One QR of all columns and the target gives every subset's evidence: it equals the evidence
+    computed from the subset's samples (||w - H_S a||^2 = ||z - R_S a||^2 + r0)."""
+    rng = np.random.default_rng(3)
+    X = rng.normal(size=(400, 5))
+    y = X[:, 1] - 0.5 * X[:, 3] + 0.2 * X[:, 4] + 0.3 * rng.normal(size=400)
+    names = [f"x{j}" for j in range(5)]
+    stats = D._Statistics(names, X, y)
+    for subset in ([1], [1, 3], [0, 2, 4], [1, 3, 4]):
+        sub = [names[j] for j in subset]
+        assert stats.evidence(sub) == pytest.approx(D.evidence(X[:, subset], y, sub), abs=1e-6)
+    # evidences of different columns on the same target are comparable: the true support wins
+    assert stats.evidence(["x1", "x3", "x4"]) > stats.evidence(["x1", "x3"]) + D.THRESHOLD
+    assert stats.evidence(["x1", "x3", "x4"]) > stats.evidence(["x0", "x2", "x4"]) + D.THRESHOLD
 
 
 def test_useless_columns_never_pass_the_threshold():
-    """ARD gain of regressors unrelated to y: >= 0 (nested models) and far below 10 nats."""
+    """Evidence gain of regressors unrelated to y: about >= 0 (nested models) and far below 10 nats."""
     rng = np.random.default_rng(1)
     gains = []
     for _ in range(40):
         X = rng.normal(size=(300, 2))
         y = X[:, 0] + rng.normal(size=300)
         extra = rng.normal(size=(300, 2))
-        gains.append(D.log_evidence(np.hstack([X, extra]), y) - D.log_evidence(X, y))
+        gains.append(D.evidence(np.hstack([X, extra]), y) - D.evidence(X, y))
     gains = np.array(gains)
-    assert gains.min() > -1e-6
+    # nested models: the larger one's evidence is at least the smaller one's, up to the optimiser's
+    # stopping tolerance in the flat direction of a useless column's variance (200x below the threshold)
+    assert gains.min() > -0.05
     assert gains.max() < D.THRESHOLD / 2
 
 
@@ -232,6 +262,70 @@ def test_cogging_found_with_its_period_and_compensated(diagnosed, trajectory):
     exact = result.final.force_from_derivatives(R)
     inner = slice(50, -50)
     assert np.max(np.abs(u_after - exact)[inner]) < 0.02 * np.max(np.abs(exact))
+
+
+def _force_from_spec(spec, params, R):
+    """The force of a model spec (integrations 2) with constant parameters, from the motion
+    derivatives R = (y, dy, d2y, d3y, d4y) (no delay): each term's w-domain regressor
+    differentiated twice."""
+    y, v, a, j, s = R
+    u = np.zeros_like(y)
+    for term in spec["terms"]:
+        th = params[term["name"]]
+        reg = term["regressor"]
+        if reg == "integral":
+            u += th * v
+        elif reg == "position":
+            u += th * a
+        elif reg == "velocity":
+            u += th * j
+        elif reg == "acceleration" and term["kernel"] == "polynomial":
+            # d2/dt2 (theta(p) y'') with theta(p) = sum_k th_k p^k, p = (y - center) / scale
+            P = np.polynomial.Polynomial(th)
+            p, dp, ddp = (y - term["center"]) / term["scale"], v / term["scale"], a / term["scale"]
+            t0, t1, t2 = P(p), P.deriv(1)(p), P.deriv(2)(p)
+            u += t0 * s + 2 * t1 * dp * j + (t2 * dp**2 + t1 * ddp) * a
+        elif reg == "coulomb":
+            u += th * np.sign(v) if term["smoothing"] == 0 else th * np.tanh(v / term["smoothing"])
+        elif reg == "offset":
+            u += th
+        elif reg == "cogging":
+            ph = 2 * np.pi * y / term["period"]
+            u += th[0] * np.sin(ph) + th[1] * np.cos(ph)
+        else:
+            raise AssertionError(f"regressor {reg} not expected here")
+    return u
+
+
+def test_result_is_a_model_spec(diagnosed, trajectory):
+    """The final model as a feedforward model spec: the contract's terms, integrations 2, and the
+    fitted constant parameters by term name give the same force as the diagnosed model."""
+    _, _, result = diagnosed("cogging")
+    spec, par = result.spec(), result.parameters()
+    assert spec["integrations"] == 2 and "delay" not in spec
+    terms = {t["name"]: t for t in spec["terms"]}
+    assert terms["velocity"] == {"name": "velocity", "regressor": "integral", "kernel": "constant"}
+    assert terms["acceleration"] == {"name": "acceleration", "regressor": "position", "kernel": "constant"}
+    assert terms["cogging"]["regressor"] == "cogging"
+    assert terms["cogging"]["period"] == pytest.approx(P_COG, rel=2e-3)
+    assert np.hypot(*par["cogging"]) == pytest.approx(A_COG, rel=0.05)
+    assert par["acceleration"] == pytest.approx(1.5, rel=2e-3)           # m1 + m2 of the plant
+    R = trajectory(np.linspace(0, trajectory.duration, 500), 4)
+    np.testing.assert_allclose(_force_from_spec(spec, par, R), result.final.evaluate(*R), rtol=1e-12, atol=1e-12)
+    out = json.loads(json.dumps(result.to_dict()))
+    assert out["model"] == spec and out["model_parameters"]["cogging"] == pytest.approx(par["cogging"])
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        result.step_models = ()                                        # nothing is attached afterwards
+
+
+def test_delay_and_friction_as_spec_terms(diagnosed):
+    """The delay is the spec's top-level "delay"; Coulomb friction a "coulomb" term with its smoothing."""
+    _, _, delayed = diagnosed("delay")
+    assert delayed.spec()["delay"] == pytest.approx(DELAY, abs=0.1 * TS)
+    _, _, friction = diagnosed("coulomb")
+    term = next(t for t in friction.spec()["terms"] if t["regressor"] == "coulomb")
+    assert term["kernel"] == "constant" and term["smoothing"] >= 0
+    assert friction.parameters()[term["name"]] == pytest.approx(FC, rel=0.03)
 
 
 def test_position_dependent_force_found_and_compensated(diagnosed, trajectory):
