@@ -102,7 +102,7 @@ from lpvff.estimator import KernelEstimator
 from lpvff.kernels import ConstantKernel
 
 __all__ = [
-    "diagnose", "DiagnosisResult", "Model", "evidence", "load_emps", "emps_paths", "refit", "evaluate",
+    "diagnose", "DiagnosisResult", "Model", "evidence", "filtered_columns", "load_emps", "emps_paths", "refit", "evaluate",
     "EFFECTS", "THRESHOLD", "PUBLISHED_EMPS", "ModelFeedforward", "plot_tracking",
 ]
 
@@ -151,6 +151,7 @@ _TERMS = {
 _LAG1_MAX = 0.1
 _MAX_PERIODS = 1600         # cap of the cogging grid
 _EVIDENCE_TOP = 10          # periods of least residual at which the cogging evidence is computed
+_DELAY_TOP = 5              # delays of least residual at which the evidence is computed
 _SCREEN_ROWS = 20_000       # rows of the evidence data used to screen the cogging grid on long records
 _Q_MULTIPLES = (1, 2, 5, 10, 20)
 _MIN_EVIDENCE_SAMPLES = 100
@@ -161,8 +162,24 @@ _MIN_EVIDENCE_SAMPLES = 100
 # --------------------------------------------------------------------------
 
 
-def _estimator(names) -> KernelEstimator:
-    return KernelEstimator({n: ConstantKernel(1.0) for n in names}, n_restarts=0)
+def _estimator(names, R=None, n=None) -> KernelEstimator:
+    """The constant-kernel estimator for columns ``names``; with the weight statistics ``R, n``
+    its hyperparameters start at the least-squares values (prior variance theta_ls^2, noise the
+    residual variance, in the estimator's normalised units): the optimiser then needs few steps."""
+    if R is None:
+        return KernelEstimator({nm: ConstantKernel(1.0) for nm in names}, n_restarts=0)
+    p = len(names)
+    rms = np.sqrt(np.sum(R**2, axis=0) / n)
+    rms[rms == 0] = 1.0
+    Rn = R / rms[None, :]
+    a = np.linalg.lstsq(Rn[:, :p], Rn[:, p], rcond=None)[0]
+    r2 = max(float(np.sum(Rn[:, p] ** 2) - np.sum((Rn[:, :p] @ a) ** 2)), 0.0) / n
+    kernels = {nm: ConstantKernel(float(np.clip(a[j] ** 2, 1e-8, 1e8))) for j, nm in enumerate(names)}
+    return KernelEstimator(kernels, noise_variance=float(np.clip(r2, 1e-11, 1.0)), n_restarts=0)
+
+
+def _fitted(names, R, n) -> KernelEstimator:
+    return _estimator(names, R, n).fit_r_factor(R, n)
 
 
 def _r_of(X: np.ndarray, u: np.ndarray) -> np.ndarray:
@@ -176,7 +193,7 @@ def evidence(X, u, names=None, return_estimator: bool = False):
     variances and noise variance tuned by type-II maximum likelihood)."""
     X = np.asarray(X, dtype=float)
     names = list(names) if names is not None else [f"c{j}" for j in range(X.shape[1])]
-    est = _estimator(names).fit_r_factor(_r_of(X, np.asarray(u, float)), X.shape[0])
+    est = _fitted(names, _r_of(X, np.asarray(u, float)), X.shape[0])
     value = est.log_marginal_likelihood_physical()
     return (value, est) if return_estimator else value
 
@@ -196,7 +213,7 @@ class _Statistics:
         key = tuple(names)
         if key not in self._cache:
             cols = [self.index[n] for n in names] + [len(self.names)]
-            est = _estimator(names).fit_r_factor(self.R[:, cols], self.n)
+            est = _fitted(names, self.R[:, cols], self.n)
             self._cache[key] = est.log_marginal_likelihood_physical()
         return self._cache[key]
 
@@ -211,11 +228,32 @@ def _cheby_sos(q: int):
     return signal.cheby1(8, 0.05, 0.8 / q, output="sos")
 
 
+@functools.lru_cache(maxsize=16)
+def _cheby_zi(q: int):
+    return signal.sosfilt_zi(_cheby_sos(q))
+
+
 def _parallel_filter(X: np.ndarray, q: int) -> np.ndarray:
-    """The decimation filter of ``decimate`` (zero phase), applied to the columns of X."""
+    """The decimation filter of ``decimate`` (zero phase), applied to the columns of X: SciPy's
+    ``sosfiltfilt`` (odd extension, default pad length) with its initial conditions computed once."""
     if q <= 1:
         return X
-    return signal.sosfiltfilt(_cheby_sos(q), X, axis=0)
+    sos, zi = _cheby_sos(q), _cheby_zi(q)
+    X = np.asarray(X, dtype=float)
+    one = X.ndim == 1
+    if one:
+        X = X[:, None]
+    edge = 3 * (2 * len(sos) + 1 - min((sos[:, 2] == 0).sum(), (sos[:, 5] == 0).sum()))
+    if X.shape[0] <= edge:
+        out = signal.sosfiltfilt(sos, X, axis=0)
+        return out[:, 0] if one else out
+    ext = np.concatenate([2 * X[:1] - X[edge:0:-1], X, 2 * X[-1:] - X[-2:-edge - 2:-1]], axis=0)
+    z = zi[:, :, None]
+    y, _ = signal.sosfilt(sos, ext, axis=0, zi=z * ext[:1][None, :, :])
+    y = y[::-1]
+    y, _ = signal.sosfilt(sos, y, axis=0, zi=z * y[:1][None, :, :])
+    out = y[::-1][edge:-edge]
+    return out[:, 0] if one else out
 
 
 def _lag1(x: np.ndarray) -> float:
@@ -417,6 +455,7 @@ class _Prepared:
         self.long = self.N > LONG_RECORD
         self._filtered = {}
         self._cog = {}
+        self._cog_screen = {}
         self.ev_rows = None                     # rows of the evidence data in use (None: all)
         self.fit_rows = None                    # rows of the q_fit data for friction models (None: all)
 
@@ -436,8 +475,14 @@ class _Prepared:
         key = (name, eps if name == "coulomb" else 0.0, period if name.startswith("cogging") else None)
         store = self._cog if key[2] is not None else self._filtered
         if key not in store:
-            if key[2] is not None and len(store) > 16:
+            if key[2] is not None and len(store) > 32:
                 store.clear()
+            if key[2] is not None:           # sin and cos of a period: one filter call
+                ph = (2 * np.pi / period) * self.signals[0]
+                F = _parallel_filter(np.column_stack([np.sin(ph), np.cos(ph)]), self.q_fit)
+                store[("cogging_sin", 0.0, period)] = np.ascontiguousarray(F[:, 0])
+                store[("cogging_cos", 0.0, period)] = np.ascontiguousarray(F[:, 1])
+                return store[key]
             if name == "u":
                 col = self.u
             else:
@@ -475,6 +520,23 @@ class _Prepared:
         r = self.rows(q)
         return tuple(_cubic_at(s, r, tau / self.Ts) for s in self.signals[:2])
 
+    def cogging_screen(self, grid, q, tau=0.0) -> np.ndarray:
+        """Exactly filtered cogging columns of every grid period at the rows of decimation ``q``,
+        shape (rows, 2, periods); kept between the steps of the search when small."""
+        key = (q, float(tau), grid.size, float(grid[0]), float(grid[-1]))
+        if key in self._cog_screen:
+            return self._cog_screen[key]
+        r = self.rows(q)
+        out = np.empty((r.size, 2, grid.size))
+        shift = tau / self.Ts
+        for i, P in enumerate(grid):
+            ph = (2 * np.pi / P) * self.signals[0]
+            F = _parallel_filter(np.column_stack([np.sin(ph), np.cos(ph)]), self.q_fit)
+            out[:, 0, i], out[:, 1, i] = _cubic_at(F[:, 0], r, shift), _cubic_at(F[:, 1], r, shift)
+        if out.size <= 4_000_000:
+            self._cog_screen = {key: out}
+        return out
+
     def cogging_approx(self, period, pos, speed) -> np.ndarray:
         """Quasi-stationary filtered cogging columns at samples with position ``pos`` and speed
         ``|vel|``: the line at ``|vel| / P`` outside the filter's pass band is 0."""
@@ -491,7 +553,7 @@ def _fit(prep: _Prepared, effects, period, tau, q=None, eps=0.0) -> Model:
         rows = prep.fit_rows                     # friction models: parameters from the moving samples
     X = prep.design(names, q, tau, eps, period, rows)
     u = prep.target(q) if rows is None else prep.target(q)[rows]
-    est = _estimator(names).fit_r_factor(_r_of(X, u), X.shape[0])
+    est = _fitted(names, _r_of(X, u), X.shape[0])
     theta = np.array([float(est.predict(n, [0.0])[0]) for n in names])
     return Model(tuple(effects), period, tau, tuple(names), theta, eps, prep.basis)
 
@@ -735,8 +797,11 @@ def _score(step: _Step, candidate):
         Q0, _ = np.linalg.qr(X0[screen])
         r = u[screen] - Q0 @ (Q0.T @ u[screen])
         sse = np.empty(grid.size)
+        if not approx:
+            S = prep.cogging_screen(grid, q_ev, st["tau"])
+            S = (S if prep.ev_rows is None else S[prep.ev_rows])[screen]
         for i, P in enumerate(grid):
-            C = cog(P, screen)
+            C = cog(P, screen) if approx else S[:, :, i]
             C = C - Q0 @ (Q0.T @ C)
             b = C.T @ r
             G = C.T @ C
@@ -759,7 +824,11 @@ def _score(step: _Step, candidate):
         def design_at(d):
             return prep.design(names0, q_ev, float(d), st["eps"], st["period"], prep.ev_rows)
 
-        evs = np.array([evidence(design_at(d), u, names0) for d in grid])
+        # the evidence at the shifts of least residual (the residual from each shift's QR)
+        sse = np.array([_r_of(design_at(d), u)[-1, -1] ** 2 for d in grid])
+        top = np.argsort(sse)[:_DELAY_TOP]
+        evs = np.full(grid.size, -np.inf)
+        evs[top] = [evidence(design_at(grid[i]), u, names0) for i in top]
         d_best, ev_best = _refine(lambda d: evidence(design_at(d), u, names0), grid, int(np.argmax(evs)),
                                   lambda x: x)
         cv1 = _cv_refined(design_at, d_best, prep.Ts, u)
@@ -1039,6 +1108,21 @@ def refit(record: Record, effects, period=None, delay=0.0, cutoff=None, q=None, 
     prep = _Prepared(record, cutoff)
     model = _fit(prep, list(effects), period, delay, q, eps)
     return model, _metrics(prep, model)
+
+
+def filtered_columns(record: Record, names=("velocity", "acceleration"), q: int | None = None, cutoff=None,
+                     eps: float = 0.0, period: float | None = None) -> dict:
+    """The data the diagnosis fits, for reading the residual by hand: the parallel-filtered force
+    ``u`` and regressor columns ``names`` (force domain: ``velocity``, ``acceleration``, ``coulomb``,
+    ``offset``, ``jerk``, ``cogging_sin``, ...) at every ``q``-th sample (default ``q_fit``), with
+    the time ``t`` and the low-passed measured ``position`` and ``speed`` (velocity) there."""
+    prep = _Prepared(record, cutoff)
+    q = q or prep.q_fit
+    pos, vel = prep.motion(q)
+    out = {"t": prep.decimated_time(q), "position": pos, "speed": vel, "u": prep.target(q), "q": q}
+    X = prep.design(list(names), q, 0.0, eps, period)
+    out.update({n: X[:, j] for j, n in enumerate(names)})
+    return out
 
 
 def evaluate(record: Record, model: Model, cutoff=None) -> dict:
