@@ -316,7 +316,7 @@ def _columns(effects, period, pos, vel, acc, jerk, snap, eps=0.0, basis=(0.0, 1.
     return names, np.column_stack([_raw_column(n, sig, eps, basis, period) for n in names])
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class Model:
     """A fitted force-domain model: effects, cogging period, delay, column names and parameters
     (the posterior means of the constant-kernel estimator)."""
@@ -856,7 +856,7 @@ def _score(step: _Step, candidate):
 # --------------------------------------------------------------------------
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class DiagnosisResult:
     """Outcome of :func:`diagnose` (immutable; every field set at construction).
 
