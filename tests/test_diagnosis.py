@@ -53,9 +53,11 @@ def test_evidence_is_the_estimators_and_matches_dense_gaussian_at_a_maximum():
             else:
                 vp[k - 1] *= f
             assert dense_log_evidence(X, y, s2p, vp) <= value + 1e-6   # L-BFGS-B's tolerance
-    # the same from samples: KernelEstimator.fit on the columns gives the same evidence
-    fitted = D._estimator(names).fit(np.zeros(120), {n: X[:, j] for j, n in enumerate(names)}, y)
-    assert fitted.log_marginal_likelihood_physical() == pytest.approx(value, abs=1e-6)
+    # the same from samples: KernelEstimator.fit on the columns (same starting hyperparameters)
+    # gives the same evidence as the fit from the weight statistics
+    start = D._estimator(names, D._r_of(X, y), 120)
+    fitted = start.fit(np.zeros(120), {n: X[:, j] for j, n in enumerate(names)}, y)
+    assert fitted.log_marginal_likelihood_physical() == pytest.approx(value, abs=1e-8)
 
 
 def test_evidence_of_a_subset_from_the_weight_statistics():
