@@ -1115,11 +1115,11 @@ def filtered_columns(record: Record, names=("velocity", "acceleration"), q: int 
     """The data the diagnosis fits, for reading the residual by hand: the parallel-filtered force
     ``u`` and regressor columns ``names`` (force domain: ``velocity``, ``acceleration``, ``coulomb``,
     ``offset``, ``jerk``, ``cogging_sin``, ...) at every ``q``-th sample (default ``q_fit``), with
-    the time ``t`` and the low-passed measured ``position`` and ``speed`` (velocity) there."""
+    the time ``t`` and the low-passed measured position ``y`` and its derivative ``dy`` there."""
     prep = _Prepared(record, cutoff)
     q = q or prep.q_fit
     pos, vel = prep.motion(q)
-    out = {"t": prep.decimated_time(q), "position": pos, "speed": vel, "u": prep.target(q), "q": q}
+    out = {"t": prep.decimated_time(q), "y": pos, "dy": vel, "u": prep.target(q), "q": q}
     X = prep.design(list(names), q, 0.0, eps, period)
     out.update({n: X[:, j] for j, n in enumerate(names)})
     return out
