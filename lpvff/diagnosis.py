@@ -494,8 +494,9 @@ class _Prepared:
         """Filter several fixed columns in one call (faster than one by one)."""
         todo = [(n, e) for n in names for e in (eps_values if n == "coulomb" else (0.0,))
                 if (n, e if n == "coulomb" else 0.0, None) not in self._filtered]
-        for i in range(0, len(todo), 8):
-            chunk = todo[i:i + 8]
+        width = 8 if self.N <= LONG_RECORD else 2      # columns per filter call (its temporaries)
+        for i in range(0, len(todo), width):
+            chunk = todo[i:i + width]
             X = np.column_stack([self.u if n == "u" else _raw_column(n, self.signals, e, self.basis)
                                  for n, e in chunk])
             F = _parallel_filter(X, self.q_fit)
