@@ -30,6 +30,7 @@ from lpvff.benchmark import run_benchmark
 from lpvff.model import ModelSpec, Reference, load_model
 from lpvff.plotting import identification_figure
 from lpvff.progress import Progress
+from lpvff.signals import lowpass
 
 EXIT_OK = 0
 EXIT_ERROR = 2
@@ -111,6 +112,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("model", metavar="MODEL", help="model file (JSON)")
     p.add_argument("reference", metavar="REF", help="reference (.csv/.npz with t, r, rho)")
     p.add_argument("--output", metavar="FILE", required=True, help="CSV with columns t, u_ff, u_<term>...")
+    p.add_argument("--cutoff", metavar="HZ", type=float, default=None,
+                   help="low-pass the reference (zero phase) at HZ before differentiating it (a measured or "
+                   "quantised reference; default: none)")
     p.add_argument("--variant", choices=("dynamic", "static", "lti"), default="dynamic",
                    help="dynamic LPV (default, exact chain rule), static LPV, or LTI (rho frozen mid-range)")
     p.set_defaults(func=cmd_feedforward)
@@ -459,7 +463,13 @@ def cmd_feedforward(args) -> int:
     if outside and not model._check_range(rho, RANGE_REFUSE):
         raise DataError(f"{args.reference}: {outside}: more than {100 * RANGE_REFUSE:g} % beyond it, where "
                         "theta is the prior's extrapolation; refused")
-    ref = Reference.from_samples(ref_rec.t, ref_rec.r, rho)
+    r, rho_f = ref_rec.r, rho
+    if args.cutoff is not None:
+        if not 0 < args.cutoff < 0.5 / ref_rec.Ts:
+            raise DataError(f"--cutoff {args.cutoff:g} Hz must lie between 0 and the Nyquist frequency {0.5 / ref_rec.Ts:g} Hz")
+        r = lowpass(ref_rec.t, r, args.cutoff)
+        rho_f = np.apply_along_axis(lambda c: lowpass(ref_rec.t, c, args.cutoff), 0, rho)
+    ref = Reference.from_samples(ref_rec.t, r, rho_f)
     forces = model.force(ref, args.variant)
     names = [t.name for t in model.spec.terms]
     cols = ["t", "u_ff"] + [f"u_{n}" for n in names]

@@ -64,16 +64,16 @@ effect                     force-domain column(s)      spec term (``regressor``,
 (baseline)                 ``y'``, ``y''``              ``integral`` / ``position``, constant
 ``coulomb_friction``       ``tanh(y'/eps)`` (0: sign)   ``coulomb``, constant (``"smoothing": eps``)
 ``force_offset``           ``1``                        ``offset``, constant
-``asymmetric_friction``    ``y' [y'>0]``, ``[y'>0]``    ``velocity_positive`` / ``coulomb_positive``
-                                                        (new regressors: force ``y'`` resp. ``1`` while
-                                                        ``y' > 0``, 0 otherwise), constant
+``asymmetric_friction``    ``y' [y'>0]``, ``[y'>0]``    ``viscous_positive`` / ``coulomb_positive``
+                                                        (force ``y'`` resp. ``1`` while ``y' > 0``,
+                                                        0 otherwise), constant
 ``jerk``                   ``y'''``                     ``velocity``, constant
 ``snap``                   ``d2/dt2 (theta_s(p) y'')``  ``acceleration``, kernel ``polynomial`` (new:
                                                         degree 2 in ``p = (y - center) / scale``)
 ``cogging``                ``sin, cos(2 pi y / P)``     ``cogging`` with ``"period": P``, constant
 ``delay``                  all columns at ``t + tau``   top-level ``"delay": tau`` (new key)
-``position_dependent_      ``P_k(p)``, k = 1..4         ``position_polynomial`` (new: Legendre
-force``                    (Legendre)                   polynomials of ``p``, ``"degree": 4``), constant
+``position_dependent_      ``P_k(p)``, k = 1..4         ``legendre`` (Legendre polynomials of
+force``                    (Legendre)                   ``p``, ``"degree": 4``), constant
 =========================  ==========================  =================================================
 
 The snap candidate is a quadratic ``theta_s`` (three constant-kernel columns), not yet a
@@ -99,7 +99,9 @@ from scipy.interpolate import CubicSpline
 from lpvff.dataio import Record
 from lpvff.errors import DataError, LpvffError
 from lpvff.estimator import KernelEstimator
+from lpvff.functions import Polynomial, constant
 from lpvff.kernels import ConstantKernel
+from lpvff.model import FeedforwardModel, ModelSpec
 
 __all__ = [
     "diagnose", "DiagnosisResult", "Model", "evidence", "filtered_columns", "load_emps", "emps_paths", "refit", "evaluate",
@@ -139,13 +141,13 @@ _TERMS = {
                  ("acceleration", "position", "constant", ("acceleration",))],
     "coulomb_friction": [("coulomb", "coulomb", "constant", ("coulomb",))],
     "force_offset": [("offset", "offset", "constant", ("offset",))],
-    "asymmetric_friction": [("velocity_positive", "velocity_positive", "constant", ("velocity_positive",)),
+    "asymmetric_friction": [("velocity_positive", "viscous_positive", "constant", ("velocity_positive",)),
                             ("coulomb_positive", "coulomb_positive", "constant", ("coulomb_positive",))],
     "jerk": [("jerk", "velocity", "constant", ("jerk",))],
     "snap": [("snap", "acceleration", "polynomial", ("snap", "snap_p", "snap_p2"))],
     "cogging": [("cogging", "cogging", "constant", ("cogging_sin", "cogging_cos"))],
     "delay": [],
-    "position_dependent_force": [("position_force", "position_polynomial", "constant",
+    "position_dependent_force": [("position_force", "legendre", "constant",
                                   _COLUMNS_OF["position_dependent_force"])],
 }
 _LAG1_MAX = 0.1
@@ -398,6 +400,22 @@ class Model:
         if "delay" in self.effects:
             spec["delay"] = float(self.delay)
         return spec
+
+    def feedforward_model(self, rho_range) -> FeedforwardModel:
+        """This model as a :class:`lpvff.model.FeedforwardModel` (what ``diagnose --json`` writes as a
+        model file): every parameter constant, except the snap candidate's quadratic in the position."""
+        spec = ModelSpec.from_dict(self.spec(), "diagnosis")
+        theta = dict(zip(self.names, (float(v) for v in self.theta)))
+        params = {}
+        for e in ("baseline",) + tuple(self.effects):
+            for name, _, kernel, cols in _TERMS[e]:
+                term = spec.term(name)
+                if kernel == "polynomial":
+                    params[name] = Polynomial(np.array([theta[c] for c in cols]), term.center, term.scale)
+                else:
+                    for col, c in zip(term.columns, cols):
+                        params[col] = constant(theta[c])
+        return FeedforwardModel(spec, params, tuple(float(r) for r in rho_range))
 
 
 class ModelFeedforward:
@@ -878,6 +896,7 @@ class DiagnosisResult:
     cutoff: float
     baseline_terms: tuple
     baseline_snap_evidence: float
+    rho_range: tuple = (0.0, 1.0)   # of the record's rho: the range of the model file
     validation: dict | None = None
     candidates: tuple = ()
     _prep: _Prepared | None = field(default=None, repr=False, compare=False)
@@ -894,6 +913,10 @@ class DiagnosisResult:
         """Fitted constant parameters of the final model by term name (lists for multi-column terms)."""
         return self.final.term_parameters()
 
+    def model(self) -> FeedforwardModel:
+        """The final model as a :class:`lpvff.model.FeedforwardModel` (``lpvff.load_model`` reads it back)."""
+        return self.final.feedforward_model(self.rho_range)
+
     def to_dict(self) -> dict:
         out = {
             "effect": self.effects[0] if self.effects else "none",
@@ -906,7 +929,7 @@ class DiagnosisResult:
             "baseline_snap_evidence": self.baseline_snap_evidence,
             "baseline_parameters": self.baseline.parameters(),
             "final_parameters": self.final.parameters(),
-            "model": self.spec(),
+            "model": self.model().to_dict(),
             "model_parameters": self.parameters(),
             "settings": {"lowpass_cutoff_hz": self.cutoff, "q_fit": self.q_fit,
                          "q_evidence": self.q_evidence, "threshold_nats": THRESHOLD,
@@ -1100,7 +1123,8 @@ def diagnose(record: Record, validation: Record | None = None, *, threshold: flo
             s["validation_rms"] = mv["rms"]
     return DiagnosisResult(baseline, model, tuple(step_models), tuple(steps), before, after, prep.q_fit, q_ev,
                            lags, prep.cutoff, tuple(["velocity", "acceleration"] + (["snap"] if base_effects else [])),
-                           float(snap_gain), val, tuple(table), prep)
+                           float(snap_gain), (float(np.min(record.rho)), float(np.max(record.rho))),
+                           val, tuple(table), prep)
 
 
 def refit(record: Record, effects, period=None, delay=0.0, cutoff=None, q=None, eps=0.0):

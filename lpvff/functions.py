@@ -205,6 +205,24 @@ class Mixture(ParameterFunction):
 
 
 @dataclass(frozen=True)
+class Polynomial(ParameterFunction):
+    """``theta(rho) = sum_k a_k p^k`` with ``p = (rho - center) / scale`` (one scheduling variable)."""
+
+    coefficients: np.ndarray
+    center: float = 0.0
+    scale: float = 1.0
+
+    def derivative(self, rho, index):
+        p = (_as_rho(rho, 1)[:, 0] - self.center) / self.scale
+        poly = np.polynomial.Polynomial(np.asarray(self.coefficients, dtype=float))
+        return poly.deriv(int(index[0]))(p) / self.scale ** int(index[0]) if index[0] else poly(p)
+
+    def to_dict(self):
+        return {"kind": "polynomial", "coefficients": np.asarray(self.coefficients).tolist(),
+                "center": float(self.center), "scale": float(self.scale)}
+
+
+@dataclass(frozen=True)
 class Analytic(ParameterFunction):
     """A known function of one scheduling variable, ``fn(rho, k)`` = k-th derivative (e.g. a plant's true
     parameter).  Not written to model files."""
@@ -343,6 +361,11 @@ def from_dict(d, where="parameter", dim: int | None = None) -> ParameterFunction
         if pts.ndim not in (1, 2) or c.ndim != 1 or pts.shape[0] != c.size:
             raise LpvffError(f"{where}: {pts.shape[0] if pts.ndim else 0} points but {c.size} coefficients")
         out = Representer(kernel, pts, c)
+    elif kind == "polynomial":
+        a = _array(d, "coefficients", where)
+        if a.ndim != 1 or not 1 <= a.size <= 13:
+            raise LpvffError(f"{where}.coefficients: expected 1 to 13 numbers")
+        out = Polynomial(a, _number(d, "center", where), _number(d, "scale", where, positive=True))
     elif kind == "mixture":
         p = _array(d, "probabilities", where)
         comps = d.get("components")

@@ -260,6 +260,10 @@ def identify(t, u, y, rho, *, spec: ModelSpec | None = None, experiment=None, me
         w = np.concatenate([nfold_integral(t[s], u[s], spec.integrations) for s in parts])
     else:
         w = np.asarray(w, dtype=float)
+    poly = [t.name for t in spec.terms if t.kernel == "polynomial"]
+    if poly:
+        raise LpvffError(f"term(s) {', '.join(poly)}: identify fits 'constant' and 'se' kernels; a 'polynomial' "
+                         "parameter comes from diagnose (write the term with kernel 'se' to identify it)")
     if any(c.startswith(NUISANCE) for c in spec.columns):
         raise LpvffError(f"term names starting with '{NUISANCE}' are reserved")
     Ts = signals.sample_time(t[parts[0]])

@@ -24,7 +24,10 @@ record's largest counts as rest, where the sign of a measured zero would be nois
 cos of 2 pi x / ``period`` (two parameters), ``viscous_positive`` dx/dt where it is positive,
 ``coulomb_positive`` 1 where dx/dt > 0 (with ``velocity`` and ``coulomb`` these make friction
 direction-dependent), ``legendre`` P_k((x - center)/scale), k = 1..degree (a smooth
-position-dependent force).  A top-level ``delay`` [s] evaluates every regressor at ``t + delay``;
+position-dependent force).  Kernels: ``constant``, ``se`` (squared exponential in rho, one length
+scale per dimension) and ``polynomial`` (``degree``, ``center``, ``scale``: a polynomial in
+``(rho - center) / scale``, which ``diagnose`` fits for its snap candidate; ``identify`` fits the
+other two).  A top-level ``delay`` [s] evaluates every regressor at ``t + delay``;
 ``noise`` says where the equation error is white (:attr:`ModelSpec.noise_model`).
 """
 from __future__ import annotations
@@ -46,7 +49,7 @@ DERIVATIVES = {"integral": -1, "position": 0, "velocity": 1, "acceleration": 2}
 """Regressors that are derivatives of x (order -1 is the integral)."""
 FORCES = ("coulomb", "offset", "cogging", "viscous_positive", "coulomb_positive", "legendre")
 """Regressors that are forces entered in w as their n-fold integral."""
-KERNELS = ("constant", "se")
+KERNELS = ("constant", "se", "polynomial")
 NOISE_MODELS = ("w", "increments")
 FRICTION = ("coulomb", "coulomb_positive", "viscous_positive")
 TERM_KEYS = {"name", "regressor", "kernel", "period", "smoothing", "degree", "center", "scale"}
@@ -85,10 +88,12 @@ class Term:
                 raise LpvffError(f"{where}: period must be a positive number, got {self.period}")
         if self.regressor == "legendre" and not (1 <= int(self.degree) <= 12):
             raise LpvffError(f"{where}: the legendre regressor needs a 'degree' from 1 to 12")
+        if self.kernel == "polynomial" and not (1 <= int(self.degree) <= 12):
+            raise LpvffError(f"{where}: the polynomial kernel needs a 'degree' from 1 to 12")
+        if (self.regressor == "legendre" or self.kernel == "polynomial") and not (np.isfinite(self.scale) and self.scale > 0):
+            raise LpvffError(f"{where}: scale must be positive")
         if not (np.isfinite(self.smoothing) and self.smoothing >= 0):
             raise LpvffError(f"{where}: smoothing must be a non-negative number")
-        if self.regressor == "legendre" and not (np.isfinite(self.scale) and self.scale > 0):
-            raise LpvffError(f"{where}: scale must be positive")
 
     @property
     def columns(self) -> tuple[str, ...]:
@@ -110,7 +115,7 @@ class Term:
             d["period"] = float(self.period)
         if self.regressor == "coulomb" and self.smoothing > 0:
             d["smoothing"] = float(self.smoothing)
-        if self.regressor == "legendre":
+        if self.regressor == "legendre" or self.kernel == "polynomial":
             d.update(degree=int(self.degree), center=float(self.center), scale=float(self.scale))
         return d
 
@@ -263,7 +268,7 @@ def force_columns(term: Term, x, v) -> list[np.ndarray]:
     x = np.asarray(x, dtype=float)
     v = np.asarray(v, dtype=float)
     reg = term.regressor
-    if reg in ("coulomb", "coulomb_positive", "viscous_positive"):
+    if reg in ("coulomb_positive", "viscous_positive") or (reg == "coulomb" and not term.smoothing > 0):
         # a velocity below 1e-3 of the largest counts as rest: the sign of a measured (noisy) zero is noise
         vmax = float(np.max(np.abs(v))) if v.size else 0.0
         v = np.where(np.abs(v) > 1e-3 * vmax, v, 0.0)

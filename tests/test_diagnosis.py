@@ -315,7 +315,7 @@ def test_result_is_a_model_spec(diagnosed, trajectory):
     R = trajectory(np.linspace(0, trajectory.duration, 500), 4)
     np.testing.assert_allclose(_force_from_spec(spec, par, R), result.final.evaluate(*R), rtol=1e-12, atol=1e-12)
     out = json.loads(json.dumps(result.to_dict()))
-    assert out["model"] == spec and out["model_parameters"]["cogging"] == pytest.approx(par["cogging"])
+    assert out["model"]["spec"] == spec and out["model_parameters"]["cogging"] == pytest.approx(par["cogging"])
     with pytest.raises(dataclasses.FrozenInstanceError):
         result.step_models = ()                                        # nothing is attached afterwards
 
@@ -371,3 +371,19 @@ def test_emps_published_inverse_model(emps):
     _, ma = D.refit(est, ["coulomb_friction", "force_offset", "asymmetric_friction"])
     assert ma["relative_error"] == pytest.approx(D.PUBLISHED_EMPS["asymmetric"]["relative_error_estimation"],
                                                  abs=1e-3)
+
+
+@pytest.mark.parametrize("name", ["coulomb", "cogging", "position"])
+def test_diagnose_model_file_gives_the_diagnosed_force(diagnosed, trajectory, tmp_path, name):
+    """diagnose's JSON is a model file: lpvff.load_model rebuilds it, and the model layer's force (the
+    chain rule of u_ff = d2/dt2 w_ff on the spec's w-domain terms) equals the diagnosis's own
+    force-domain evaluation of the same model, two independent implementations."""
+    from lpvff.model import load_model
+
+    _, _, result = diagnosed(name)
+    path = tmp_path / "diag.json"
+    path.write_text(json.dumps(result.to_dict()))
+    model = load_model(path)
+    R = trajectory(np.linspace(0, trajectory.duration, 700), 4)
+    np.testing.assert_allclose(model.for_simulation("dynamic").force(R, R[:3]), result.final.evaluate(*R),
+                               rtol=1e-10, atol=1e-10 * np.max(np.abs(result.final.evaluate(*R))))

@@ -25,7 +25,7 @@ LAYERS = {
     # 3: closing the loop on measured data
     "diagnosis": 3,
     # 4: studies and the book's helpers
-    "benchmark": 4, "noise_study": 4, "analysis": 4, "plotting": 4,
+    "benchmark": 4, "noise_study": 4, "robustness": 4, "analysis": 4, "plotting": 4,
     # 5: the command line, the public names
     "cli": 5, "__main__": 5, "__init__": 5,
 }
