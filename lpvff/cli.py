@@ -428,7 +428,8 @@ def cmd_identify(args) -> int:
     if quality and not quality.get("describes_data", True):
         _warn("lpvff identify", f"{args.data}: the model does not describe the data: the residual is "
               f"{_num(quality.get('normalised_residual'), '.2g')} of w and not white (whiteness "
-              f"{_num(quality.get('whiteness'), '.2f')}); an effect may be missing (try diagnose)")
+              f"{_num(quality.get('whiteness'), '.2f')}); an effect may be missing (try diagnose), or the record "
+              "joins experiments (give them an 'experiment' column, or try --noise-model increments)")
     for p in (json_path, plot_path):
         if p:
             print(f"wrote {p}")

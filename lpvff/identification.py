@@ -196,6 +196,31 @@ def experiment_slices(n: int, experiment=None) -> list[slice]:
     return [slice(int(a), int(b)) for a, b in zip(edges[:-1], edges[1:])]
 
 
+MAX_NUISANCE = 20
+"""Up to this many experiments get a constant nuisance column each."""
+
+
+def _still(t, y):
+    """Samples where the (smoothed) axis rests: speed below 1e-3 of its peak."""
+    Ts = signals.sample_time(t)
+    ys = signals.lowpass(t, y, min(0.05 / Ts, 50.0)) if t.size > 30 else y
+    v = np.abs(np.gradient(ys, Ts))
+    vmax = float(v.max()) if v.size else 0.0
+    return v < 1e-3 * vmax if vmax > 0 else np.ones(t.size, bool)
+
+
+def rest_origin(t, y, span: float = 0.1) -> float:
+    """Where an experiment's positions are measured from: the mean of its leading rest (at most ``span``
+    seconds), or its first sample when it does not start at rest."""
+    t, y = np.asarray(t, dtype=float), np.asarray(y, dtype=float)
+    if t.size < 10:
+        return float(y[0])
+    still = _still(t, y)
+    lead = int(np.argmin(still)) if not still.all() else still.size
+    m = min(lead, max(1, int(span / signals.sample_time(t))))
+    return float(np.mean(y[:m])) if m >= 5 else float(y[0])
+
+
 def _pooled_noise(y, parts) -> float:
     var, n = 0.0, 0
     for s in parts:
@@ -253,6 +278,7 @@ def identify(t, u, y, rho, *, spec: ModelSpec | None = None, experiment=None, me
         raise LpvffError(f"noise_model must be one of {NOISE_MODELS}, got {noise_model!r}")
     t, u, y, rho = _check(t, u, y, rho)
     parts = experiment_slices(t.size, experiment)
+    declared = len(parts)
     for s in parts:
         if s.stop - s.start < 10:
             raise DataError(f"experiment at rows {s.start}-{s.stop - 1} has {s.stop - s.start} samples; at least 10 needed")
@@ -276,12 +302,12 @@ def identify(t, u, y, rho, *, spec: ModelSpec | None = None, experiment=None, me
         rel = np.sqrt(6) * sig / Ts**2 / max(float(np.sqrt(np.mean(acc**2))), 1e-300)
         if rel < RAW_NOISE_LIMIT:
             return _fit_raw(spec, t, y, rho, w, parts, None, sig, solver, kernels, n_restarts, random_state,
-                            noise_model)
+                            noise_model, declared)
         longest = max(parts, key=lambda s: s.stop - s.start)
         cutoff = signals.choose_cutoff(t[longest], y[longest], sig)
     if method == "raw":
         return _fit_raw(spec, t, y, rho, w, parts, cutoff, sig, solver, kernels, n_restarts, random_state,
-                        noise_model)
+                        noise_model, declared)
     if method == "filtered_output" and cutoff is None:
         longest = max(parts, key=lambda s: s.stop - s.start)
         cutoff = signals.choose_cutoff(t[longest], y[longest], sig)
@@ -294,13 +320,14 @@ def identify(t, u, y, rho, *, spec: ModelSpec | None = None, experiment=None, me
     for k, s in enumerate(parts):
         ts, ys, ws = t[s], y[s], w[s]
         n_e = ts.size
+        o = rest_origin(ts, ys)
         if method == "filtered_output":
-            reg = model_regressors(spec, ts, ys, smooth=signals.lowpass(ts, ys, cutoff, order))
+            reg = model_regressors(spec, ts, ys, smooth=signals.lowpass(ts, ys, cutoff, order), origin=o)
             keep = np.arange(spec.integrations, n_e) if increments else np.arange(n_e)
             wf = ws
         else:
-            dev = signals.lowpass(ts, ys - ys[0], cutoff, order)
-            reg = model_regressors(spec, ts, dev + ys[0], smooth=dev + ys[0], origin=ys[0])
+            dev = signals.lowpass(ts, ys - o, cutoff, order)
+            reg = model_regressors(spec, ts, dev + o, smooth=dev + o, origin=o)
             reg = {c: (signals.lowpass(ts, v, cutoff, order) if spec.term(_term_of(spec, c)).order is None else v)
                    for c, v in reg.items()}
             wf = signals.lowpass(ts, ws, cutoff, order)
@@ -335,7 +362,9 @@ def identify(t, u, y, rho, *, spec: ModelSpec | None = None, experiment=None, me
         return _fit(spec, rho, reg, np.concatenate(W), proc, _rho_range(rho), "scalable", kernels,
                     n_restarts, random_state, integrate, noisy=True, operator=op, fitted_rho=rho[idx])
     lab = np.concatenate(nuis)
-    for k in range(len(parts)):
+    # a constant per experiment absorbs what the origin's noise leaves in theta_a (y - y0); with many
+    # experiments (each measured from the mean of its leading rest) the origins are good enough alone
+    for k in range(len(parts) if len(parts) <= MAX_NUISANCE else 0):
         reg[f"{NUISANCE}_{k}" if len(parts) > 1 else NUISANCE] = (lab == k).astype(float)
     return _fit(spec, rho[idx], reg, np.concatenate(W), proc, _rho_range(rho), solver, kernels,
                 n_restarts, random_state, integrate, noisy=True)
@@ -382,8 +411,9 @@ def _term_of(spec: ModelSpec, column: str) -> str:
 
 
 def _fit_raw(spec, t, y, rho, w, parts, cutoff, sig, solver, kernels, n_restarts, random_state,
-             noise_model="w"):
-    regs = [model_regressors(spec, t[s], y[s], smooth=signals.lowpass(t[s], y[s], cutoff)) for s in parts]
+             noise_model="w", declared=None):
+    regs = [model_regressors(spec, t[s], y[s], smooth=signals.lowpass(t[s], y[s], cutoff),
+                             origin=rest_origin(t[s], y[s])) for s in parts]
     reg = {c: np.concatenate([r[c] for r in regs]) for c in spec.columns}
     if noise_model == "increments":
         n = spec.integrations
