@@ -359,8 +359,8 @@ def identify(t, u, y, rho, *, spec: ModelSpec | None = None, experiment=None, me
     reg = {c: np.concatenate(v) for c, v in REG.items()}
     if increments:
         op = IncrementOperator(tuple(blocks), spec.integrations)
-        return _fit(spec, rho, reg, np.concatenate(W), proc, _rho_range(rho), "scalable", kernels,
-                    n_restarts, random_state, integrate, noisy=True, operator=op, fitted_rho=rho[idx])
+        return _fit_increments(spec, rho, reg, np.concatenate(W), op, proc, _rho_range(rho), kernels,
+                               n_restarts, random_state, integrate)
     lab = np.concatenate(nuis)
     # a constant per experiment absorbs what the origin's noise leaves in theta_a (y - y0); with many
     # experiments (each measured from the mean of its leading rest) the origins are good enough alone
@@ -368,6 +368,45 @@ def identify(t, u, y, rho, *, spec: ModelSpec | None = None, experiment=None, me
         reg[f"{NUISANCE}_{k}" if len(parts) > 1 else NUISANCE] = (lab == k).astype(float)
     return _fit(spec, rho[idx], reg, np.concatenate(W), proc, _rho_range(rho), solver, kernels,
                 n_restarts, random_state, integrate, noisy=True)
+
+
+@dataclass(frozen=True)
+class StencilIncrements:
+    """:class:`IncrementOperator` on the stacked stencil rows (``stencil_rows``): the same increments."""
+
+    n: int
+    scale: np.ndarray = field(repr=False)     # 1 / Ts^n per kept row
+    jacobian: float = 0.0
+
+    def __call__(self, A):
+        A = np.asarray(A, dtype=float)
+        K = self.scale.size
+        if self.n == 2:
+            D = A[2 * K:3 * K] - 2 * A[K:2 * K] + A[:K]
+        else:
+            D = A[K:2 * K] - A[:K]
+        return D * self.scale[:, None]
+
+    @property
+    def rows(self) -> int:
+        return int(self.scale.size)
+
+    def log_jacobian(self) -> float:
+        return self.jacobian
+
+
+def _fit_increments(spec, rho, reg, w, op, proc, rho_range, kernels, n_restarts, random_state, integrate,
+                    noisy=True):
+    """Fit with white noise on the increments; when few rows are kept (decimation) only the rows the
+    difference stencil touches are handed to the estimator (memory ~ the kept rows, not the record)."""
+    stencil = op.stencil_rows()
+    if stencil.size < w.size:
+        sub = IncrementOperator.for_stencil(op)
+        return _fit(spec, rho[stencil], {c: v[stencil] for c, v in reg.items()}, w[stencil], proc, rho_range,
+                    "scalable", kernels, n_restarts, random_state, integrate, noisy=noisy, operator=sub,
+                    fitted_rho=rho[np.concatenate([s + k for s, _, k, _ in op.blocks])])
+    return _fit(spec, rho, reg, w, proc, rho_range, "scalable", kernels, n_restarts, random_state, integrate,
+                noisy=noisy, operator=op, fitted_rho=rho[np.concatenate([s + k for s, _, k, _ in op.blocks])])
 
 
 @dataclass(frozen=True)
@@ -398,6 +437,18 @@ class IncrementOperator:
     def rows(self) -> int:
         return int(sum(len(b[2]) for b in self.blocks))
 
+    def stencil_rows(self) -> np.ndarray:
+        """Record rows the stencil reads, arranged as n + 1 stacked copies: [k - 1; k; (k + 1)] for the kept k."""
+        kept = [s + k for s, _, k, _ in self.blocks]
+        c = np.concatenate(kept) if kept else np.zeros(0, int)
+        parts = [c - 1, c, c + 1] if self.n == 2 else [c - 1, c]
+        return np.concatenate(parts)
+
+    @classmethod
+    def for_stencil(cls, op: "IncrementOperator") -> "StencilIncrements":
+        scale = np.concatenate([np.full(len(k), 1 / Ts**op.n) for _, _, k, Ts in op.blocks])
+        return StencilIncrements(op.n, scale, op.log_jacobian())
+
     def log_jacobian(self) -> float:
         """``log |det|`` of the map from w to its increments on the fitted rows (every sample kept)."""
         return float(-self.n * sum(len(keep) * np.log(Ts) for _, _, keep, Ts in self.blocks))
@@ -427,8 +478,8 @@ def _fit_raw(spec, t, y, rho, w, parts, cutoff, sig, solver, kernels, n_restarts
         blocks = tuple((s.start, s.stop, keep, signals.sample_time(t[s])) for s, keep in zip(parts, keeps))
         idx = np.concatenate([s.start + b[2] for s, b in zip(parts, blocks)])
         proc = Processing("raw", cutoff, 1, sig, idx, len(parts), noise_model="increments")
-        return _fit(spec, rho, reg, w, proc, _rho_range(rho), "scalable", kernels, n_restarts, random_state,
-                    integrate=False, noisy=False, operator=IncrementOperator(blocks, n), fitted_rho=rho[idx])
+        return _fit_increments(spec, rho, reg, w, IncrementOperator(blocks, n), proc, _rho_range(rho), kernels,
+                               n_restarts, random_state, integrate=False, noisy=False)
     proc = Processing("raw", cutoff, 1, sig, np.arange(t.size), len(parts))
     return _fit(spec, rho, reg, w, proc, _rho_range(rho), solver, kernels, n_restarts, random_state,
                 integrate=False, noisy=False)
