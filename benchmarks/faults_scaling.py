@@ -33,10 +33,11 @@ from lpvff.faults import screen  # noqa: E402
 def clean_experiment(sigma=1e-7, seed=7):
     from lpvff.benchmark import BenchmarkSettings
     from lpvff.simulation import simulate
-    from lpvff.trajectory import multi_move
+    from lpvff.trajectory import Bounds, multi_move
 
     s = BenchmarkSettings()
-    tr = multi_move((0.2, 0.8, 0.2), s.bounds, Ts=s.Ts, dwell=0.5)
+    # the record of issue 12 (snap bound 16 m/s^4, not the benchmark's calibrated one)
+    tr = multi_move((0.2, 0.8, 0.2), Bounds(0.5, 1.0, 4.0, 16.0), Ts=s.Ts, dwell=0.5)
     n = int(round(tr.duration / s.Ts)) + 1
     noise = sigma * np.random.default_rng(seed).standard_normal(n)
     d = simulate(tr, None, controller=s.controller, Ts=s.Ts, substeps=s.substeps, noise=noise)

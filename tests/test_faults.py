@@ -15,7 +15,11 @@ from lpvff.dataio import Record, load_record, save_record
 from lpvff.errors import DataError
 from lpvff.faults import screen
 from lpvff.simulation import simulate
-from lpvff.trajectory import multi_move
+from lpvff.trajectory import Bounds, multi_move
+
+# the record of the issue (a move bounded by v 0.5, a 1, j 4, snap 16): the benchmark's settings
+# otherwise, independent of the snap bound the benchmark calibrates
+BOUNDS = Bounds(0.5, 1.0, 4.0, 16.0)
 
 SIGMA = 1e-7
 
@@ -24,7 +28,7 @@ SIGMA = 1e-7
 def clean():
     """{0: noise-free record, SIGMA: noisy record} of the same closed-loop experiment."""
     s = BenchmarkSettings()
-    tr = multi_move((0.2, 0.8, 0.2), s.bounds, Ts=s.Ts, dwell=0.5)
+    tr = multi_move((0.2, 0.8, 0.2), BOUNDS, Ts=s.Ts, dwell=0.5)
     n = int(round(tr.duration / s.Ts)) + 1
     noise = np.vstack([np.zeros(n), SIGMA * np.random.default_rng(7).standard_normal(n)])
     d = simulate(tr, None, controller=s.controller, Ts=s.Ts, substeps=s.substeps, noise=noise)
@@ -76,7 +80,7 @@ def test_spike_in_y_is_found_and_repaired_to_within_the_noise(clean, sigma):
 def test_encoder_glitch_seen_by_the_controller_repairs_y_only():
     """The loop reacted to the false position: y is repaired, u (the force applied) is kept."""
     s = BenchmarkSettings()
-    tr = multi_move((0.2, 0.8, 0.2), s.bounds, Ts=s.Ts, dwell=0.5)
+    tr = multi_move((0.2, 0.8, 0.2), BOUNDS, Ts=s.Ts, dwell=0.5)
     n = int(round(tr.duration / s.Ts)) + 1
     noise = SIGMA * np.random.default_rng(7).standard_normal(n)
     noise[1234] += 50e-6
@@ -95,7 +99,7 @@ def test_force_with_a_snap_feedforward_is_not_a_glitch():
     from lpvff.plant import TwoMassSpringDamper
 
     s = BenchmarkSettings()
-    tr = multi_move((0.2, 0.8, 0.2), s.bounds, Ts=s.Ts, dwell=0.5)
+    tr = multi_move((0.2, 0.8, 0.2), BOUNDS, Ts=s.Ts, dwell=0.5)
     n = int(round(tr.duration / s.Ts)) + 1
     ff = true_feedforwards(TwoMassSpringDamper())["dynamic_lpv"]
     noise = SIGMA * np.random.default_rng(3).standard_normal(n)
