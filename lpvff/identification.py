@@ -30,6 +30,7 @@ gives the :class:`lpvff.model.FeedforwardModel` and the contract's JSON.
 """
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -510,8 +511,24 @@ def _fit(spec, rho, reg, w, proc, rho_range, solver, kernels, n_restarts, random
     if integrate and noisy and len(se) == 1 and np.ndim(rho) == 1:
         # the length scale is poorly determined where the record hardly excites the term:
         # integrate it out rather than plug in its most likely value (chapter 6)
-        mixture = integrate_length_scale(est, est.rho_, est_regressors, est_w, se[0], n_grid=LENGTH_SCALE_GRID)
+        mixture = _drop_interpolants(
+            integrate_length_scale(est, est.rho_, est_regressors, est_w, se[0], n_grid=LENGTH_SCALE_GRID))
     return Identification(spec, est, mixture, proc, rho_range, rho, w, reg)
+
+
+def _drop_interpolants(mixture: LengthScaleMixture) -> LengthScaleMixture:
+    """Give no weight to grid points whose fit has its noise variance at the lower bound.
+
+    Such a fit interpolates the data (as many weights as distinct samples, e.g. a record that
+    repeats one noise realisation); its marginal likelihood then grows without bound and would
+    take all the weight, with an estimate that means nothing.  If every point does, keep them.
+    """
+    ok = np.array([c.noise_variance > 1.01 * c.noise_variance_bounds[0] for c in mixture.components])
+    if ok.all() or not ok.any():
+        return mixture
+    lml = np.where(ok, mixture.log_marginal_likelihoods, -np.inf)
+    w = np.exp(lml - lml[ok].max())
+    return dataclasses.replace(mixture, weights=w / w.sum())
 
 
 # ----------------------------------------------------------------- diagnostics
