@@ -60,7 +60,6 @@ BOOK = ROOT / "book"
 
 # ------------------------------------------------------------------ configuration
 NOT_YET_CONVERTED = {
-    "03_kernel_estimator": "issue 14: being rewritten (eq. 16 in the cells), prose not yet glued",
     "04_benchmark": "issue 14: being rewritten (the benchmark unrolled), prose not yet glued",
     "05_measured_data": "issue 14: being rewritten (residual traced by hand), prose not yet glued",
     "06_noise": "issue 14: being rewritten (one filter-decimate-fit written out), prose not yet glued",
@@ -82,6 +81,11 @@ ALLOWED: dict[str, dict[str, str]] = {
         "0.2 m": PAPER_STROKE,
         "5 mN": "exercise 1 states the Coulomb force it asks about",
         "1 mN": "exercise 2 states the force noise it asks about",
+    },
+    "03_kernel_estimator": {
+        "0.2 m": PAPER_STROKE,
+        "0.8 m": PAPER_STROKE,
+        "10^{-12}": "setup: the estimator's lower bound on the noise variance (lpvff.estimator), not a result",
     },
 }
 
