@@ -60,7 +60,6 @@ BOOK = ROOT / "book"
 
 # ------------------------------------------------------------------ configuration
 NOT_YET_CONVERTED = {
-    "04_benchmark": "issue 14: being rewritten (the benchmark unrolled), prose not yet glued",
     "05_measured_data": "issue 14: being rewritten (residual traced by hand), prose not yet glued",
     "06_noise": "issue 14: being rewritten (one filter-decimate-fit written out), prose not yet glued",
     "a1_scaling": "issue 14: appendix prose not yet glued (M = 8 / 18 vs the printed 13 / 32)",
@@ -86,6 +85,21 @@ ALLOWED: dict[str, dict[str, str]] = {
         "0.2 m": PAPER_STROKE,
         "0.8 m": PAPER_STROKE,
         "10^{-12}": "setup: the estimator's lower bound on the noise variance (lpvff.estimator), not a result",
+    },
+    "04_benchmark": {
+        "0.2 m": PAPER_STROKE,
+        "0.8 m": PAPER_STROKE,
+        "0.5 m": PAPER_RHO_BAR + "; the margins and the modulus-margin scan are reported there",
+        "5 Hz": "setup: the book's lead-controller bandwidth (BenchmarkSettings), an input of the scan",
+        "8 Hz": "setup: a bandwidth the calibration cell evaluates (an input of the scan)",
+        "10.3 Hz": "setup: a bandwidth the calibration cell evaluates (from lpvff.benchmark's docstring)",
+        "10.9 Hz": "setup: a bandwidth the calibration cell evaluates (from lpvff.benchmark's docstring)",
+        "2 m/s": "setup: a snap bound d = 2 m/s^4 the calibration cell evaluates (an input)",
+        "3 m/s": "setup: a snap bound d = 3 m/s^4 the calibration cell evaluates (an input)",
+        "2 %": "setup: the calibration tolerance the cell asserts (LTI within 2 % of the paper)",
+        "1 m/s": "paper Fig. 6: u_dyn is drawn for r'' = 1 m/s^2",
+        "20 m/s": "paper Fig. 6: u_dyn is drawn for r''' = 20 m/s^3",
+        "6 Hz": "exercise 1 states the stiffer bandwidth it asks about",
     },
 }
 
