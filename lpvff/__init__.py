@@ -18,11 +18,16 @@ command line       ``cli`` (``python -m lpvff``)
 
 __version__ = "0.2.0"
 
-from .dataio import Record, load_record  # noqa: E402
-from .diagnosis import diagnose  # noqa: E402
-from .estimator import KernelEstimator  # noqa: E402
-from .identification import identify  # noqa: E402
-from .model import FeedforwardModel, ModelSpec, load_model  # noqa: E402
+_PUBLIC = {"Record": "dataio", "load_record": "dataio", "KernelEstimator": "estimator",
+           "ModelSpec": "model", "FeedforwardModel": "model", "load_model": "model",
+           "identify": "identification", "diagnose": "diagnosis"}
+__all__ = [*_PUBLIC, "__version__"]
 
-__all__ = ["Record", "load_record", "KernelEstimator", "ModelSpec", "FeedforwardModel", "load_model",
-           "identify", "diagnose", "__version__"]
+
+def __getattr__(name):
+    """The public names, imported on first use (``import lpvff.signals`` stays cheap)."""
+    if name in _PUBLIC:
+        import importlib
+
+        return getattr(importlib.import_module(f".{_PUBLIC[name]}", __name__), name)
+    raise AttributeError(f"module 'lpvff' has no attribute {name!r}")

@@ -5,6 +5,11 @@ Sub-commands: ``benchmark``, ``identify``, ``diagnose``. On success each exits
 stderr and exits 2, writing no file. Output files are staged as temporary
 files next to their destination and renamed into place only once every
 computation has succeeded.
+
+Start-up time matters for a command that identifies a clean record in about a second: the
+modules only one command needs (the benchmark's python-control and matplotlib, the diagnosis,
+the plotting) are imported inside that command's function (``tests/test_layers.py`` allows this
+in the command-line layer only, and still checks the direction of every import).
 """
 
 from __future__ import annotations
@@ -22,13 +27,10 @@ import numpy as np
 
 from lpvff import __version__
 from lpvff.dataio import Record, check_output_path, check_rho_spread, load_record, load_reference
-from lpvff.diagnosis import diagnose
 from lpvff.errors import DataError, LpvffError
 from lpvff.faults import screen
 from lpvff.identification import WEAK_EXCITATION, identify_record
-from lpvff.benchmark import run_benchmark
 from lpvff.model import ModelSpec, Reference, load_model
-from lpvff.plotting import identification_figure
 from lpvff.progress import Progress
 from lpvff.signals import lowpass
 
@@ -309,6 +311,8 @@ def _fmt_params(params) -> str:
 def cmd_benchmark(args) -> int:
     outputs = _Outputs()
     json_path = outputs.declare("--json", args.json)
+    from lpvff.benchmark import run_benchmark
+
     progress = Progress(quiet=args.quiet)
     with progress.stage("benchmark: simulate, identify, three closed loops"):
         result = _as_mapping(run_benchmark())
@@ -393,6 +397,8 @@ def cmd_identify(args) -> int:
         if json_path:
             outputs.stage_text(json_path, text)
         if plot_path:
+            from lpvff.plotting import identification_figure
+
             fig = identification_figure(ident)
             outputs.stage_with(plot_path, lambda p: fig.savefig(p, dpi=110, format="png"))
         outputs.commit()
@@ -541,6 +547,8 @@ def cmd_diagnose(args) -> int:
         reference = load_reference(args.reference)
     else:
         reference = Record(t=record.t, r=record.r, rho=record.rho, u=None, y=None, source=record.source)
+
+    from lpvff.diagnosis import diagnose
 
     progress = Progress(quiet=args.quiet)
     with progress.stage(f"diagnosing ({record.n} samples)"):

@@ -17,7 +17,7 @@ import types
 import numpy as np
 import pytest
 
-from lpvff import cli
+from lpvff import benchmark, cli, diagnosis
 from lpvff.cli import main, to_jsonable
 from lpvff.dataio import Record, save_record
 from lpvff.errors import LpvffError, SolverError
@@ -40,10 +40,15 @@ def data_file(tmp_path):
     return path
 
 
+_HOME = {"identify_record": cli, "diagnose": diagnosis, "run_benchmark": benchmark}
+
+
 def install(monkeypatch, **attrs):
-    """Replace the numerical functions the command line calls (names in lpvff.cli) by fakes."""
+    """Replace the numerical functions the command line calls by fakes (where it looks them up:
+    ``identify_record`` in lpvff.cli, the lazily imported ``diagnose`` and ``run_benchmark`` in
+    their modules)."""
     for k, v in attrs.items():
-        monkeypatch.setattr(cli, k, v)
+        monkeypatch.setattr(_HOME[k], k, v)
 
 
 def one_error_line(err, command):

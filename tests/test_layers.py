@@ -2,7 +2,9 @@
 
 Every module of ``lpvff`` has a layer; a module may import (at module level) from its own layer
 or below, never from above, the imports form no cycle, and no ``lpvff`` import hides inside a
-function (the way a cycle is usually dodged).  The layers, bottom up:
+function (the way a cycle is usually dodged) -- except in the command-line layer, which imports
+what only one command needs inside that command (start-up time; the direction is still checked).
+The layers, bottom up:
 
 0 data and systems, 1 Gaussian processes, 2 the model and its identifiers, 3 diagnosis,
 4 studies (and the book's plotting glue), 5 the command line and the package's public names.
@@ -29,6 +31,7 @@ LAYERS = {
     # 5: the command line, the public names
     "cli": 5, "__main__": 5, "__init__": 5,
 }
+TOP = 5
 
 
 def _imports(path: Path):
@@ -74,7 +77,7 @@ def test_imports_only_go_down_and_sit_at_module_level():
                 bad.append(f"{mod}.py:{line} imports unknown lpvff.{target}")
             elif LAYERS[target] > LAYERS[mod]:
                 bad.append(f"{mod}.py:{line} (layer {LAYERS[mod]}) imports {target} (layer {LAYERS[target]})")
-            if not top_level:
+            if not top_level and LAYERS.get(mod) != TOP:
                 bad.append(f"{mod}.py:{line} imports lpvff.{target} inside a function")
     assert not bad, "\n".join(bad)
 
