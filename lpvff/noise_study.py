@@ -11,6 +11,9 @@ repeats the benchmark's identification over noise realisations and summarises wh
 :func:`simulate_noisy`             closed-loop records with white position noise;
 :func:`prior_bias`                 the part of an estimate's bias that the prior alone causes;
 :func:`noise_study`                bias, spread and coverage of the 95 % band per method and level.
+
+Book chapter 6 writes the Monte Carlo loop and the summary out in its cells and checks them
+against :meth:`NoiseStudy.summary`; its figures are drawn there, from the arrays it computes.
 """
 from __future__ import annotations
 
@@ -24,7 +27,7 @@ from .identification import identify
 from .iv import identify_iv
 from .plant import TwoMassSpringDamper
 from .simulation import simulate
-from .trajectory import multi_move
+from .trajectory import Bounds, multi_move
 
 
 # -------------------------------------------------------- where a bias comes from
@@ -135,14 +138,20 @@ class IdentificationExperiment:
     The benchmark's single 0.2 -> 0.8 m move accelerates near its ends only, so in the
     cruise phase (rho about 0.4 - 0.6) the estimate is carried by the prior; this
     experiment goes out and back in 0.15 m steps, so every part of the range sees
-    acceleration and deceleration (book chapter 6).  Sample time, bounds and
+    acceleration and deceleration (book chapter 6).  Sample time and
     controller are the benchmark's (``base``); ``dwell`` [s] is the rest before, between
     and after the moves.  It has the attributes :func:`simulate_noisy` uses.
+
+    The experiment has its own trajectory ``bounds`` (v 0.5 m/s, a 1 m/s^2, j 4 m/s^3,
+    snap 16 m/s^4): an identification experiment is designed to excite, and need not share
+    the evaluation move's snap bound, which :class:`BenchmarkSettings` calibrates on the
+    paper's LTI figure (2.553 m/s^4, a far gentler move).  ``bounds=None`` takes the base's.
     """
 
     waypoints: tuple = (0.2, 0.35, 0.5, 0.65, 0.8, 0.65, 0.5, 0.35, 0.2)
     dwell: float = 0.1
     base: object = None
+    bounds: object = Bounds(0.5, 1.0, 4.0, 16.0)
 
     @property
     def settings(self):
@@ -153,7 +162,8 @@ class IdentificationExperiment:
     controller = property(lambda self: self.settings.controller)
 
     def trajectory(self):
-        return multi_move(self.waypoints, self.settings.bounds, Ts=self.Ts, dwell=self.dwell)
+        return multi_move(self.waypoints, self.settings.bounds if self.bounds is None else self.bounds,
+                          Ts=self.Ts, dwell=self.dwell)
 
     @property
     def n_samples(self) -> int:
@@ -228,101 +238,3 @@ def noise_study(sigmas=(1e-8, 1e-7, 1e-6), realisations: int = 20, methods=tuple
                                          length_scale=np.array(ell),
                                          acceleration=np.array(acc), cutoff=np.array(fc))
     return NoiseStudy(rho, plant.theta_snap(rho), plant.m1 + plant.m2, tuple(sigmas), tuple(methods), estimates)
-
-
-def _table_rows(study: NoiseStudy, digits: int):
-    g = f".{digits}g"
-    head = ["method", "sigma [m]", "fits", "th3 max err", "median", "bias", "prior bias", "spread",
-            "th_a max err", "coverage", "sd/rmse", "cutoff [Hz]"]
-    body = []
-    for r in study.summary():
-        body.append([r["method"], f"{r['sigma']:.0e}", str(r["fits"]), f"{r['theta3_max_error']:{g}}",
-                     f"{r['theta3_median_error']:{g}}", f"{r['theta3_bias']:{g}}", f"{r['theta3_prior_bias']:{g}}",
-                     f"{r['theta3_spread']:{g}}",
-                     f"{r['acceleration_max_error']:.1g}", f"{r['coverage']:.2f}", f"{r['band_ratio']:.2f}",
-                     "-" if not np.isfinite(r["cutoff"]) else f"{r['cutoff']:{g}}"])
-    return head, body
-
-
-def summary_table(study: NoiseStudy, digits: int = 3) -> str:
-    """The summary as a Markdown table (numbers to ``digits`` significant digits)."""
-    head, body = _table_rows(study, digits)
-    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
-    lines += ["| " + " | ".join(row) + " |" for row in body]
-    return "\n".join(lines)
-
-
-def summary_text(study: NoiseStudy, digits: int = 2) -> str:
-    """The summary as an aligned plain-text table."""
-    head, body = _table_rows(study, digits)
-    width = [max(len(x) for x in col) for col in zip(head, *body)]
-    fmt = lambda row: "  ".join(x.rjust(w) if k else x.ljust(w) for k, (x, w) in enumerate(zip(row, width)))
-    return "\n".join([fmt(head), "  ".join("-" * w for w in width)] + [fmt(r) for r in body])
-
-
-def plot_study(study: NoiseStudy):
-    """Worst-case error of theta_snap against sigma per method, and the bands of one record."""
-    import matplotlib.pyplot as plt
-    rows = study.summary()
-    fig, axes = plt.subplots(1, 2, figsize=(10, 3.8))
-    ax = axes[0]
-    for m in study.methods:
-        r = [x for x in rows if x["method"] == m]
-        ax.loglog([x["sigma"] for x in r], [x["theta3_max_error"] for x in r], "o-", label=f"{m} (worst)")
-    ax.axhline(0.03, color="grey", ls=":", lw=1)
-    ax.axhline(0.10, color="grey", ls="--", lw=1)
-    ax.set_xlabel(r"noise std $\sigma$ [m]")
-    ax.set_ylabel(r"max$_\rho$ |rel. error| of $\theta_{snap}$")
-    ax.legend(fontsize=8)
-    ax.grid(True, which="both", alpha=0.3)
-    ax = axes[1]
-    s = study.sigmas[len(study.sigmas) // 2]
-    rho = study.rho
-    for m, c in (("lowpass_full", "C3"), ("lowpass", "C2")):
-        if (m, s) not in study.estimates:
-            continue
-        e = study.estimates[(m, s)]
-        rel, band = e["snap"][0] / study.theta_snap - 1, 1.96 * e["snap_std"][0] / study.theta_snap
-        ax.plot(rho, 100 * rel, color=c, label=f"{m}, record 1")
-        ax.fill_between(rho, 100 * (rel - band), 100 * (rel + band), color=c, alpha=0.2)
-    ax.axhline(0, color="k", lw=0.8)
-    ax.set_xlabel(r"$\rho$ [m]")
-    ax.set_ylabel(r"rel. error of $\theta_{snap}$ [%]")
-    ax.set_title(rf"$\sigma$ = {s:.0e} m, 95 % bands", fontsize=9)
-    ax.legend(fontsize=8)
-    fig.tight_layout()
-    return fig
-
-
-def plot_bias_profiles(studies: dict, sigma: float, method: str = "lowpass"):
-    """Bias over rho against the band, one panel per experiment (``{title: NoiseStudy}``).
-
-    Solid: mean relative error of theta_snap over the fits (the shared bias); dashed: the
-    part the prior alone causes (:func:`prior_bias`); shaded: the mean 95 % band; thin
-    lines: the individual fits.
-    """
-    import matplotlib.pyplot as plt
-    fig, axes = plt.subplots(1, len(studies), figsize=(5 * len(studies), 3.6), sharey=True, squeeze=False)
-    for ax, (title, st) in zip(axes[0], studies.items()):
-        e = st.estimates[(method, sigma)]
-        rel = 100 * (e["snap"] / st.theta_snap - 1)
-        band = 100 * 1.96 * e["snap_std"].mean(axis=0) / st.theta_snap
-        ax.plot(st.rho, rel.T, color="0.75", lw=0.6)
-        ax.fill_between(st.rho, -band, band, color="C0", alpha=0.2, label="mean 95 % band")
-        ax.plot(st.rho, rel.mean(axis=0), color="C3", lw=2, label="bias (mean of fits)")
-        ax.plot(st.rho, 100 * e["prior_bias"].mean(axis=0), color="k", ls="--", lw=1.5,
-                label="prior's part")
-        ax.axhline(0, color="k", lw=0.6)
-        ax.set_xlabel(r"$\rho$ [m]")
-        ax.set_title(title, fontsize=9)
-    axes[0, 0].set_ylabel(r"rel. error of $\theta_{snap}$ [%]")
-    axes[0, 0].legend(fontsize=8, loc="lower center")
-    fig.tight_layout()
-    return fig
-
-
-def tracking_rms(model, settings=None) -> float:
-    """RMS tracking error of the benchmark move with ``model``'s dynamic-LPV feedforward (noise-free run)."""
-    s = settings or BenchmarkSettings()
-    ff = model.feedforwards(s.rho_bar)["dynamic_lpv"]
-    return simulate(s.trajectory(), ff, controller=s.controller, Ts=s.Ts, substeps=s.substeps).rms_error()

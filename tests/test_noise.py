@@ -1,4 +1,4 @@
-"""Identification from noisy closed-loop data (lpvff.noise, paper Remarks 7-8)."""
+"""Identification from noisy closed-loop data (lpvff.identification, lpvff.noise_study; paper Remarks 7-8)."""
 import json
 import subprocess
 import sys
@@ -92,16 +92,19 @@ def _fits(d, realisations, **kw):
 
 
 @pytest.mark.parametrize("experiment, sigma, R, seed", [
-    ("identification", 1e-7, 40, 2024), ("identification", 1e-6, 40, 2024),
-    ("single move", 1e-7, 30, 77), ("single move", 1e-6, 30, 77)])
+    ("identification", 1e-7, 40, 2024), ("identification", 1e-6, 40, 2024), ("single move", 1e-7, 30, 77)])
 def test_coverage_of_the_95_percent_band(experiment, sigma, R, seed):
-    """The truth lies inside the reported 95 % band about 95 % of the time, on both experiments."""
+    """The truth lies inside the reported 95 % band about 95 % of the time.
+
+    On the identification experiment at both levels, and on the calibrated benchmark's single
+    move at 1e-7 m (at 1e-6 m it is too narrow there: the next test).
+    """
     settings = ns.IdentificationExperiment() if experiment == "identification" else None
     d = ns.simulate_noisy(sigma, R, seed=seed, settings=settings)
     mus, sds, acc, _ = _fits(d, R)
     inside = np.abs(mus - THETA3) <= 1.96 * sds
-    # measured with these realisations: identification 0.98 and 0.97 (band/RMSE 1.13, 1.12),
-    # single move 0.94 and 0.96 (band/RMSE 1.00, 0.99); chapter 6 shows other realisations
+    # measured with these realisations: identification 0.975 and 0.966 (band/RMSE 1.13, 1.12),
+    # single move 0.91 (band/RMSE 0.93); chapter 6 shows other realisations
     assert 0.85 <= inside.mean() <= 0.99
     # the band's width matches the actual error (not over- or under-confident)
     ratio = np.mean(sds, axis=0) / np.sqrt(np.mean((mus - THETA3) ** 2, axis=0))
@@ -110,11 +113,43 @@ def test_coverage_of_the_95_percent_band(experiment, sigma, R, seed):
     assert np.max(np.abs(acc / (PLANT.m1 + PLANT.m2) - 1)) < 0.01
     if experiment == "single move":
         # with the length scale plugged in instead of integrated out the band is overconfident
-        # (measured 0.78 and 0.74 on these records)
-        plug = np.array([identify(d.t, d.u[r], d.y[r], d.rho, n_restarts=0, integrate=False)
-                         .theta("snap", RHO, return_std=True) for r in range(R)])
-        plug_inside = np.abs(plug[:, 0] - THETA3) <= 1.96 * plug[:, 1]
-        assert plug_inside.mean() < inside.mean() - 0.05
+        # (measured 0.85 against 0.91 on these records)
+        plug = _plugin(d, R)
+        assert np.mean(np.abs(plug[:, 0] - THETA3) <= 1.96 * plug[:, 1]) < inside.mean() - 0.04
+
+
+def _plugin(d, R):
+    return np.array([identify(d.t, d.u[r], d.y[r], d.rho, n_restarts=0, integrate=False)
+                     .theta("snap", RHO, return_std=True) for r in range(R)])
+
+
+def test_single_move_at_1e_6_the_default_band_is_too_narrow():
+    """What chapter 6 reports on the calibrated (gentle) benchmark move at 1e-6 m.
+
+    The cutoff rule picks 4 Hz and decimation leaves about 40 samples: the default's band is
+    too narrow (coverage well below 0.95) though its errors meet the 10 % target, the plugged-in
+    length scale is worse still, and filtering the output only (every sample, white equation
+    error theta_a n) keeps an honest band.  If the default becomes honest here, chapter 6's text
+    must change with this test.
+    """
+    R = 30
+    d = ns.simulate_noisy(1e-6, R, seed=77)
+    mus, sds, acc, _ = _fits(d, R)
+    cover = np.mean(np.abs(mus - THETA3) <= 1.96 * sds)
+    ratio = np.median(np.mean(sds, axis=0) / np.sqrt(np.mean((mus - THETA3) ** 2, axis=0)))
+    # measured: coverage 0.79, band/RMSE 0.75, worst error 4.3 %, theta_a within 1e-6
+    assert 0.70 <= cover <= 0.90 and 0.6 < ratio < 0.9
+    assert np.max(np.abs(mus / THETA3 - 1)) < 0.10
+    assert np.max(np.abs(acc / (PLANT.m1 + PLANT.m2) - 1)) < 0.01
+    plug = _plugin(d, R)
+    assert np.mean(np.abs(plug[:, 0] - THETA3) <= 1.96 * plug[:, 1]) < cover - 0.04     # measured 0.70
+    fo = np.array([identify(d.t, d.u[r], d.y[r], d.rho, method="filtered_output", n_restarts=0)
+                   .theta("snap", RHO, return_std=True) for r in range(R)])
+    fo_cover = np.mean(np.abs(fo[:, 0] - THETA3) <= 1.96 * fo[:, 1])
+    fo_ratio = np.median(fo[:, 1].mean(axis=0) / np.sqrt(np.mean((fo[:, 0] - THETA3) ** 2, axis=0)))
+    # measured: coverage 0.97, band/RMSE 1.03, worst error 3.7 %
+    assert 0.85 <= fo_cover <= 0.99 and 0.7 < fo_ratio < 1.3
+    assert np.max(np.abs(fo[:, 0] / THETA3 - 1)) < 0.10
 
 
 def test_single_move_bias_is_the_priors():

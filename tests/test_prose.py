@@ -63,7 +63,6 @@ NOT_YET_CONVERTED = {
     "03_kernel_estimator": "issue 14: being rewritten (eq. 16 in the cells), prose not yet glued",
     "04_benchmark": "issue 14: being rewritten (the benchmark unrolled), prose not yet glued",
     "05_measured_data": "issue 14: being rewritten (residual traced by hand), prose not yet glued",
-    "06_noise": "issue 14: being rewritten (one filter-decimate-fit written out), prose not yet glued",
     "a1_scaling": "issue 14: appendix prose not yet glued (M = 8 / 18 vs the printed 13 / 32)",
     "a2_reproducibility": "issue 14: appendix prose not yet glued",
     "07_robot": "chapter draft of the robot branch (multi-dimensional rho), prose not yet glued",
@@ -82,6 +81,19 @@ ALLOWED: dict[str, dict[str, str]] = {
         "0.2 m": PAPER_STROKE,
         "5 mN": "exercise 1 states the Coulomb force it asks about",
         "1 mN": "exercise 2 states the force noise it asks about",
+    },
+    "06_noise": {
+        "0.8 m": PAPER_STROKE,
+        "1810": "paper Section 5.1: the identification record has 1810 samples",
+        "10^{-8}": "a noise level the study sets (sigma = 1e-8, 1e-7, 1e-6 m)",
+        "10^{-7}": "a noise level the study sets (sigma = 1e-8, 1e-7, 1e-6 m)",
+        "10^{-6}": "a noise level the study sets (sigma = 1e-8, 1e-7, 1e-6 m)",
+        "5 × 10^{-8}": "exercise 2 states the noise level it asks about",
+        "95 %": "the nominal level of the reported band, a definition",
+        "3 %": "issue 6's target for theta_3 at 1e-7 m, drawn in the figure",
+        "10 %": "issue 6's target for theta_3 at 1e-6 m, drawn in the figure",
+        "3 Hz": "the fixed low-pass of lpvff.iv's instruments, a setting",
+        "0.15 m": "the identification experiment's step, a setting (IdentificationExperiment.waypoints)",
     },
 }
 
