@@ -164,6 +164,7 @@ def test_single_move_bias_is_the_priors():
     mus, sds, _, pb = _fits(d, R)
     bias = (mus / THETA3 - 1).mean(axis=0)
     prior = pb.mean(axis=0)
+    # measured on the calibrated move: bias 0.92 % against 2 sd / sqrt(R) = 0.40 %; not the prior's 0.42 %
     assert np.max(np.abs(bias)) > 2 * np.median(sds / THETA3) / np.sqrt(R)   # a real, shared bias
     assert np.max(np.abs(bias - prior)) < 0.5 * np.max(np.abs(bias))        # mostly the prior's
 
