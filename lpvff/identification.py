@@ -57,9 +57,9 @@ speed are not fitted: in the stick/creep regime the friction force is set by the
 velocity (the inverse-model practice of the EMPS benchmark)."""
 
 
-def _moving(t, x) -> np.ndarray:
+def _moving(t, x, fraction: float = STICK_FRACTION) -> np.ndarray:
     v = np.abs(signals.derivative(t, x, 1))
-    return v >= STICK_FRACTION * max(float(v.max()), 1e-300)
+    return v >= fraction * max(float(v.max()), 1e-300)
 
 
 def paper_regressors(t, y, cutoff: float | None = None) -> dict:
@@ -226,7 +226,7 @@ def identify(t, u, y, rho, *, spec: ModelSpec | None = None, experiment=None, me
              solver: str = "scalable", w=None, cutoff: float | None = None, sigma: float | None = None,
              kernels: dict | None = None, decimate: bool = True, spacing: float = 1.0, edge: float = 1.0,
              order: int = 4, integrate: bool = True, noise_model: str | None = None, n_restarts: int = 2,
-             random_state: int = 0) -> Identification:
+             random_state: int = 0, stick_fraction: float | None = None) -> Identification:
     """Identify the feedforward model ``spec`` (default: the paper's eq. 23a) from a closed-loop record.
 
     ``t, u, y`` are (N,), ``rho`` (N,) or (N, d); ``experiment`` an optional (N,) label per row.
@@ -244,7 +244,14 @@ def identify(t, u, y, rho, *, spec: ModelSpec | None = None, experiment=None, me
     difference of both sides, per experiment).  A force the model lacks at some instant (a
     stick phase, a shock) leaves a ramp in w for the rest of the experiment; on the increments it
     stays local.  The evidence of the two is comparable (:func:`compare_noise_models`).
+
+    ``stick_fraction`` (default :data:`STICK_FRACTION`): with friction terms and the increments noise
+    model, samples slower than this fraction of the peak speed are not fitted; 0 fits every sample
+    (needed to compare the evidence of the two noise models on the same samples).
     """
+    stick_fraction = STICK_FRACTION if stick_fraction is None else float(stick_fraction)
+    if not 0 <= stick_fraction < 1:
+        raise LpvffError(f"stick_fraction must lie in [0, 1), got {stick_fraction}")
     spec = spec or ModelSpec.paper()
     noise_model = noise_model or spec.noise_model
     if method not in METHODS:
@@ -272,12 +279,12 @@ def identify(t, u, y, rho, *, spec: ModelSpec | None = None, experiment=None, me
         rel = np.sqrt(6) * sig / Ts**2 / max(float(np.sqrt(np.mean(acc**2))), 1e-300)
         if rel < RAW_NOISE_LIMIT:
             return _fit_raw(spec, t, y, rho, w, parts, None, sig, solver, kernels, n_restarts, random_state,
-                            noise_model)
+                            noise_model, stick_fraction)
         longest = max(parts, key=lambda s: s.stop - s.start)
         cutoff = signals.choose_cutoff(t[longest], y[longest], sig)
     if method == "raw":
         return _fit_raw(spec, t, y, rho, w, parts, cutoff, sig, solver, kernels, n_restarts, random_state,
-                        noise_model)
+                        noise_model, stick_fraction)
     if method == "filtered_output" and cutoff is None:
         longest = max(parts, key=lambda s: s.stop - s.start)
         cutoff = signals.choose_cutoff(t[longest], y[longest], sig)
@@ -307,8 +314,9 @@ def identify(t, u, y, rho, *, spec: ModelSpec | None = None, experiment=None, me
             trim = min(trim, max(1, (n_e - 2 * MIN_FIT_SAMPLES) // 2))
             q = min(q, max(1, (n_e - 2 * trim) // MIN_FIT_SAMPLES))
             keep = np.arange(trim, n_e - trim)[::q]
-        if increments and friction:
-            keep = keep[_moving(ts, dev + ys[0] if method != "filtered_output" else signals.lowpass(ts, ys, cutoff, order))[keep]]
+        if increments and friction and stick_fraction > 0:
+            keep = keep[_moving(ts, dev + ys[0] if method != "filtered_output" else signals.lowpass(ts, ys, cutoff, order),
+                                stick_fraction)[keep]]
         idx.append(s.start + keep)
         if increments:
             # full-rate rows go to the estimator; the operator differences and then picks `keep`
@@ -378,7 +386,7 @@ def _term_of(spec: ModelSpec, column: str) -> str:
 
 
 def _fit_raw(spec, t, y, rho, w, parts, cutoff, sig, solver, kernels, n_restarts, random_state,
-             noise_model="w"):
+             noise_model="w", stick_fraction=STICK_FRACTION):
     regs = [model_regressors(spec, t[s], y[s], smooth=signals.lowpass(t[s], y[s], cutoff)) for s in parts]
     reg = {c: np.concatenate([r[c] for r in regs]) for c in spec.columns}
     if noise_model == "increments":
@@ -387,8 +395,8 @@ def _fit_raw(spec, t, y, rho, w, parts, cutoff, sig, solver, kernels, n_restarts
         keeps = []
         for s in parts:
             keep = np.arange(n, s.stop - s.start - (1 if n == 2 else 0))
-            if friction:
-                keep = keep[_moving(t[s], signals.lowpass(t[s], y[s], cutoff))[keep]]
+            if friction and stick_fraction > 0:
+                keep = keep[_moving(t[s], signals.lowpass(t[s], y[s], cutoff), stick_fraction)[keep]]
             keeps.append(keep)
         blocks = tuple((s.start, s.stop, keep, signals.sample_time(t[s])) for s, keep in zip(parts, keeps))
         idx = np.concatenate([s.start + b[2] for s, b in zip(parts, blocks)])
