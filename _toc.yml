@@ -13,6 +13,7 @@ parts:
     numbered: true
     chapters:
       - file: book/05_measured_data
+      - file: book/07_robot
       - file: book/06_noise
   - caption: Appendix
     numbered: false

@@ -75,6 +75,14 @@ ALLOWED: dict[str, dict[str, str]] = {
         "0.8 m": PAPER_STROKE,
         "0.5 m": PAPER_RHO_BAR,
     },
+    "07_robot": {
+        "0.1 s": "setting: the rest kept on either side of the motion of axis 1 in the chapter's data files",
+        "0.8 ms": "the robot controller's cycle, from the data's README (folder names '08ms')",
+        "10 Hz": "setting: the stated zero-phase low-pass of the validation errors",
+        "2 %": "setting: identify's stick_fraction default (lpvff.identification.STICK_FRACTION)",
+        "80 Hz": "setting: the gate on the ripple frequency of the torque-domain ripple fit",
+        "90 %": "the percentile the chapter chooses to describe C's distance from the estimation poses",
+    },
     "02_change_of_variables": {
         "0.2 m": PAPER_STROKE,
         "5 mN": "exercise 1 states the Coulomb force it asks about",
