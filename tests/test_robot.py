@@ -7,13 +7,25 @@ import scipy.io
 
 from lpvff import robot as rb
 from lpvff.errors import DataError
+from lpvff.identification import identify
+from lpvff.model import ModelSpec, Reference, Term
 
-DATA = "/work/shared/data/robot"
-pytestmark = pytest.mark.skipif(not os.path.isfile(f"{DATA}/run_A.mat"), reason="robot data not present")
+DATA = os.environ.get("LPVFF_ROBOT_DATA", "/work/shared/data/robot")
+
+
+def need_data():
+    """Skip (fail when CI is set) if the recordings are not at DATA."""
+    if not all(os.path.isfile(f"{DATA}/run_{k}.mat") for k in "ABC"):
+        msg = (f"robot recordings run_A/B/C.mat not found in {DATA} (set LPVFF_ROBOT_DATA; data: "
+               "JonasWeigand/Robot_Identification, MIT licence)")
+        if os.environ.get("CI"):
+            pytest.fail(msg)
+        pytest.skip(msg)
 
 
 @pytest.fixture(scope="module")
 def run_a():
+    need_data()
     return rb.load_run(f"{DATA}/run_A.mat")
 
 
@@ -70,3 +82,65 @@ def test_errors_are_one_line_data_errors(tmp_path):
     scipy.io.savemat(short, {"rec": {"time_cont": np.arange(5.0), "act_pos_mot_deg": np.zeros((6, 4))}})
     with pytest.raises(DataError, match="rec.act_pos_mot_deg' has shape"):
         rb.load_run(short)
+
+
+# ------------------------------------------------------------------ identification on the recordings
+def _columns(keys, absolute=True):
+    """Axis 1 of runs ``keys`` (motion interval +- 0.1 s) as arrays; rho = (q2, q2 + q3) when absolute."""
+    parts = [rb.contract_columns(rb.load_run(f"{DATA}/run_{k}.mat"), margin=0.1) for k in keys]
+    out = {c: np.concatenate([p[c] for p in parts]) for c in ("t", "r", "u", "y")}
+    out["t"] = np.arange(out["t"].size) * 0.004
+    q2 = np.concatenate([p["rho_1"] for p in parts])
+    q3 = np.concatenate([p["rho_2"] for p in parts])
+    out["rho"] = np.column_stack([q2, q2 + q3 if absolute else q3])
+    out["experiment"] = np.concatenate([np.full(p["t"].size, i) for i, p in enumerate(parts)]) if len(parts) > 1 else None
+    m = rb.motion_interval(rb.load_run(f"{DATA}/run_{keys[-1]}.mat"))
+    return out, slice(int(round(0.1 / 0.004)), int(round(0.1 / 0.004)) + m.stop - m.start)
+
+
+def _spec(lpv: bool) -> ModelSpec:
+    terms = [Term("inertia", "velocity")] + ([Term("inertia_rho", "velocity", "se")] if lpv else []) + [
+        Term("viscous", "position"), Term("coulomb", "coulomb"), Term("offset", "offset")]
+    return ModelSpec(tuple(terms), integrations=1, noise="increments")
+
+
+def _lowpassed_error(u, u_hat, sl):
+    from scipy import signal
+    b, a = signal.butter(4, 10, fs=250.0)
+    e, uu = signal.filtfilt(b, a, u - u_hat)[sl], signal.filtfilt(b, a, u)[sl]
+    return float(np.linalg.norm(e) / np.linalg.norm(uu))
+
+
+def test_lpv_inertia_beats_constant_inertia_on_an_unseen_run():
+    """J(q2, q2 + q3) = J0 + GP from runs A and B: its feedforward of run C's reference is at least 15 %
+    better (10 Hz low-passed relative torque error during motion) than the constant-inertia one.
+    Measured: 0.075 against 0.100 (book chapter 7); a constant inertia cannot reach it on C."""
+    need_data()
+    est, _ = _columns("AB")
+    val, sl = _columns("C")
+    ref = Reference.from_samples(val["t"], val["r"], val["rho"])
+    err = {}
+    for lpv in (False, True):
+        ident = identify(est["t"], est["u"], est["y"], est["rho"], spec=_spec(lpv), experiment=est["experiment"],
+                         method="raw")
+        err[lpv] = _lowpassed_error(val["u"], ident.model.force(ref)["u_ff"], sl)
+    assert err[True] < 0.85 * err[False], err
+    assert err[True] < 0.09, err
+
+
+def test_noise_on_the_increments_has_far_more_evidence_than_noise_on_w():
+    """Torque noise integrates to a random walk in w = int tau: on every sample of A+B, the evidence of
+    white noise on the increments (plus log|det| of the difference map) exceeds that of white noise
+    on w by more than 1000 nats (measured: about 17800)."""
+    need_data()
+    est, _ = _columns("AB")
+    ev = {}
+    for nm in ("increments", "w"):
+        ident = identify(est["t"], est["u"], est["y"], est["rho"], spec=_spec(False), experiment=est["experiment"],
+                         method="raw", noise_model=nm, stick_fraction=0.0)
+        jac = ident.estimator.operator.log_jacobian() if nm == "increments" else 0.0
+        ev[nm] = ident.estimator.log_marginal_likelihood_physical() + jac
+        if nm == "increments":
+            # stick_fraction = 0 keeps every sample but the first of each experiment
+            assert ident.processing.sample_index.size == est["t"].size - 2
+    assert ev["increments"] - ev["w"] > 1000, ev
