@@ -136,6 +136,31 @@ class Identification:
     def theta(self, name: str, rho, derivative=0, return_std: bool = False):
         return self.posterior.predict(name, rho, derivative, return_std)
 
+    def theta_sum(self, names, rho, return_std: bool = False):
+        """Posterior mean (and standard deviation) of ``sum_i theta_i(rho)`` over the columns ``names``.
+
+        For a parameter split over several terms on the same regressor (a constant ``J0`` plus an SE
+        term ``g(rho)``: ``J = J0 + g``) the band of the sum needs the joint posterior: the terms are
+        correlated (the data fix ``J0 + g`` along the trajectories far better than either part), so
+        the standard deviations of the parts do not add up to that of the sum.  Weight-space fits only
+        (the scalable solver or constant kernels), without a length-scale mixture.
+        """
+        est = self.estimator
+        if self.mixture is not None or not est.all_weights_:
+            raise LpvffError("theta_sum needs a weight-space fit without a length-scale mixture")
+        rho = np.asarray(rho, dtype=float)
+        F = np.zeros((rho.shape[0], est.P_))
+        for name in names:
+            block = next((b for b in est.blocks if b.name == name), None)
+            if block is None:
+                raise LpvffError(f"the model has no parameter {name!r}")
+            unit = est.w_scale_ / block.scale
+            F[:, block.columns] += unit * (np.ones((rho.shape[0], 1)) if block.basis is None else block.basis(rho))
+        mean = F @ est.weight_mean_
+        if not return_std:
+            return mean
+        return mean, np.sqrt(np.maximum(np.einsum("ij,jk,ik->i", F, est.weight_cov_, F), 0))
+
     @property
     def model(self) -> FeedforwardModel:
         """The identified :class:`~lpvff.model.FeedforwardModel` (posterior means; nuisance columns dropped)."""

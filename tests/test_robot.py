@@ -144,3 +144,22 @@ def test_noise_on_the_increments_has_far_more_evidence_than_noise_on_w():
             # stick_fraction = 0 keeps every sample but the first of each experiment
             assert ident.processing.sample_index.size == est["t"].size - 2
     assert ev["increments"] - ev["w"] > 1000, ev
+
+
+def test_band_of_a_parameter_split_over_two_terms_needs_their_joint_posterior():
+    """J = J0 + g(rho): the parts are strongly anti-correlated (the data fix their sum along the
+    trajectories), so Identification.theta_sum's band of J on C's path is far narrower than g's alone
+    (measured median 22 against 434 kg m^2); the sum of one column is that column (mean and std)."""
+    need_data()
+    est, _ = _columns("AB")
+    val, sl = _columns("C")
+    ident = identify(est["t"], est["u"], est["y"], est["rho"], spec=_spec(True), experiment=est["experiment"],
+                     method="raw")
+    rho = val["rho"][sl]
+    m_g, s_g = ident.theta("inertia_rho", rho, return_std=True)
+    m1, s1 = ident.theta_sum(["inertia_rho"], rho, return_std=True)
+    assert np.allclose(m1, m_g, rtol=1e-10, atol=1e-9) and np.allclose(s1, s_g, rtol=1e-10, atol=1e-9)
+    j0 = float(ident.model.theta("inertia", rho[:1])[0])
+    m, s = ident.theta_sum(["inertia", "inertia_rho"], rho, return_std=True)
+    assert np.allclose(m, j0 + m_g, rtol=1e-10)
+    assert np.median(s) < 0.2 * np.median(s_g)
