@@ -766,7 +766,7 @@ class KernelEstimator:
         unit = self.w_scale_ / b.scale
         if not b.function_space:
             if b.basis is None:
-                F = np.full((rho_star.size, 1), 1.0 if derivative == 0 else 0.0)
+                F = np.full((rho_star.shape[0], 1), 0.0 if np.any(derivative) else 1.0)
             else:
                 F = b.basis(rho_star, derivative)
             m = F @ self.weight_mean_[b.columns]
@@ -814,7 +814,7 @@ class KernelEstimator:
         a = np.linalg.lstsq(A, np.concatenate([w, np.zeros(self.P_)]), rcond=None)[0]
         b = self._block(name)
         rho_star = np.atleast_1d(np.asarray(rho_star, dtype=float))
-        F = np.ones((rho_star.size, 1)) if b.basis is None else b.basis(rho_star)
+        F = np.ones((rho_star.shape[0], 1)) if b.basis is None else b.basis(rho_star)
         return F @ a[b.columns] * self.w_scale_ / b.scale
 
     def predict_data(self) -> np.ndarray:

@@ -58,9 +58,9 @@ speed are not fitted: in the stick/creep regime the friction force is set by the
 velocity (the inverse-model practice of the EMPS benchmark)."""
 
 
-def _moving(t, x) -> np.ndarray:
+def _moving(t, x, fraction: float = STICK_FRACTION) -> np.ndarray:
     v = np.abs(signals.derivative(t, x, 1))
-    return v >= STICK_FRACTION * max(float(v.max()), 1e-300)
+    return v >= fraction * max(float(v.max()), 1e-300)
 
 
 def paper_regressors(t, y, cutoff: float | None = None) -> dict:
@@ -136,6 +136,31 @@ class Identification:
 
     def theta(self, name: str, rho, derivative=0, return_std: bool = False):
         return self.posterior.predict(name, rho, derivative, return_std)
+
+    def theta_sum(self, names, rho, return_std: bool = False):
+        """Posterior mean (and standard deviation) of ``sum_i theta_i(rho)`` over the columns ``names``.
+
+        For a parameter split over several terms on the same regressor (a constant ``J0`` plus an SE
+        term ``g(rho)``: ``J = J0 + g``) the band of the sum needs the joint posterior: the terms are
+        correlated (the data fix ``J0 + g`` along the trajectories far better than either part), so
+        the standard deviations of the parts do not add up to that of the sum.  Weight-space fits only
+        (the scalable solver or constant kernels), without a length-scale mixture.
+        """
+        est = self.estimator
+        if self.mixture is not None or not est.all_weights_:
+            raise LpvffError("theta_sum needs a weight-space fit without a length-scale mixture")
+        rho = np.asarray(rho, dtype=float)
+        F = np.zeros((rho.shape[0], est.P_))
+        for name in names:
+            block = next((b for b in est.blocks if b.name == name), None)
+            if block is None:
+                raise LpvffError(f"the model has no parameter {name!r}")
+            unit = est.w_scale_ / block.scale
+            F[:, block.columns] += unit * (np.ones((rho.shape[0], 1)) if block.basis is None else block.basis(rho))
+        mean = F @ est.weight_mean_
+        if not return_std:
+            return mean
+        return mean, np.sqrt(np.maximum(np.einsum("ij,jk,ik->i", F, est.weight_cov_, F), 0))
 
     @property
     def model(self) -> FeedforwardModel:
@@ -252,7 +277,7 @@ def identify(t, u, y, rho, *, spec: ModelSpec | None = None, experiment=None, me
              solver: str = "scalable", w=None, cutoff: float | None = None, sigma: float | None = None,
              kernels: dict | None = None, decimate: bool = True, spacing: float = 1.0, edge: float = 1.0,
              order: int = 4, integrate: bool = True, noise_model: str | None = None, n_restarts: int = 2,
-             random_state: int = 0) -> Identification:
+             random_state: int = 0, stick_fraction: float | None = None) -> Identification:
     """Identify the feedforward model ``spec`` (default: the paper's eq. 23a) from a closed-loop record.
 
     ``t, u, y`` are (N,), ``rho`` (N,) or (N, d); ``experiment`` an optional (N,) label per row.
@@ -269,8 +294,16 @@ def identify(t, u, y, rho, *, spec: ModelSpec | None = None, experiment=None, me
     error on the n-th increment of w, i.e. on the force: the same model, fitted after the n-th
     difference of both sides, per experiment).  A force the model lacks at some instant (a
     stick phase, a shock) leaves a ramp in w for the rest of the experiment; on the increments it
-    stays local.  The evidence of the two is comparable (:func:`compare_noise_models`).
+    stays local.  On every sample (``method="raw"``) the evidence of the two is comparable once the
+    Jacobian of the difference map is added (:meth:`IncrementOperator.log_jacobian`; chapter 7).
+
+    ``stick_fraction`` (default :data:`STICK_FRACTION`): with friction terms and the increments noise
+    model, samples slower than this fraction of the peak speed are not fitted; 0 fits every sample
+    (needed to compare the evidence of the two noise models on the same samples).
     """
+    stick_fraction = STICK_FRACTION if stick_fraction is None else float(stick_fraction)
+    if not 0 <= stick_fraction < 1:
+        raise LpvffError(f"stick_fraction must lie in [0, 1), got {stick_fraction}")
     spec = spec or ModelSpec.paper()
     noise_model = noise_model or spec.noise_model
     if method not in METHODS:
@@ -279,7 +312,6 @@ def identify(t, u, y, rho, *, spec: ModelSpec | None = None, experiment=None, me
         raise LpvffError(f"noise_model must be one of {NOISE_MODELS}, got {noise_model!r}")
     t, u, y, rho = _check(t, u, y, rho)
     parts = experiment_slices(t.size, experiment)
-    declared = len(parts)
     for s in parts:
         if s.stop - s.start < 10:
             raise DataError(f"experiment at rows {s.start}-{s.stop - 1} has {s.stop - s.start} samples; at least 10 needed")
@@ -303,12 +335,12 @@ def identify(t, u, y, rho, *, spec: ModelSpec | None = None, experiment=None, me
         rel = np.sqrt(6) * sig / Ts**2 / max(float(np.sqrt(np.mean(acc**2))), 1e-300)
         if rel < RAW_NOISE_LIMIT:
             return _fit_raw(spec, t, y, rho, w, parts, None, sig, solver, kernels, n_restarts, random_state,
-                            noise_model, declared)
+                            noise_model, stick_fraction)
         longest = max(parts, key=lambda s: s.stop - s.start)
         cutoff = signals.choose_cutoff(t[longest], y[longest], sig)
     if method == "raw":
         return _fit_raw(spec, t, y, rho, w, parts, cutoff, sig, solver, kernels, n_restarts, random_state,
-                        noise_model, declared)
+                        noise_model, stick_fraction)
     if method == "filtered_output" and cutoff is None:
         longest = max(parts, key=lambda s: s.stop - s.start)
         cutoff = signals.choose_cutoff(t[longest], y[longest], sig)
@@ -339,8 +371,9 @@ def identify(t, u, y, rho, *, spec: ModelSpec | None = None, experiment=None, me
             trim = min(trim, max(1, (n_e - 2 * MIN_FIT_SAMPLES) // 2))
             q = min(q, max(1, (n_e - 2 * trim) // MIN_FIT_SAMPLES))
             keep = np.arange(trim, n_e - trim)[::q]
-        if increments and friction:
-            keep = keep[_moving(ts, dev + ys[0] if method != "filtered_output" else signals.lowpass(ts, ys, cutoff, order))[keep]]
+        if increments and friction and stick_fraction > 0:
+            keep = keep[_moving(ts, dev + ys[0] if method != "filtered_output" else signals.lowpass(ts, ys, cutoff, order),
+                                stick_fraction)[keep]]
         idx.append(s.start + keep)
         if increments:
             # full-rate rows go to the estimator; the operator differences and then picks `keep`
@@ -463,7 +496,7 @@ def _term_of(spec: ModelSpec, column: str) -> str:
 
 
 def _fit_raw(spec, t, y, rho, w, parts, cutoff, sig, solver, kernels, n_restarts, random_state,
-             noise_model="w", declared=None):
+             noise_model="w", stick_fraction=STICK_FRACTION):
     regs = [model_regressors(spec, t[s], y[s], smooth=signals.lowpass(t[s], y[s], cutoff),
                              origin=rest_origin(t[s], y[s])) for s in parts]
     reg = {c: np.concatenate([r[c] for r in regs]) for c in spec.columns}
@@ -473,8 +506,8 @@ def _fit_raw(spec, t, y, rho, w, parts, cutoff, sig, solver, kernels, n_restarts
         keeps = []
         for s in parts:
             keep = np.arange(n, s.stop - s.start - (1 if n == 2 else 0))
-            if friction:
-                keep = keep[_moving(t[s], signals.lowpass(t[s], y[s], cutoff))[keep]]
+            if friction and stick_fraction > 0:
+                keep = keep[_moving(t[s], signals.lowpass(t[s], y[s], cutoff), stick_fraction)[keep]]
             keeps.append(keep)
         blocks = tuple((s.start, s.stop, keep, signals.sample_time(t[s])) for s, keep in zip(parts, keeps))
         idx = np.concatenate([s.start + b[2] for s, b in zip(parts, blocks)])
