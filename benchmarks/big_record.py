@@ -94,6 +94,25 @@ def write(folder, n: int, Ts: float = 1e-3, block: int = 2**20, seed: int = 0, t
 
 
 # -------------------------------------------------------------- streaming
+class Columns:
+    """The folder's ``.npy`` columns, read a block at a time through ``np.load(mmap_mode="r")``.
+
+    Each read maps the file, copies the rows and drops the map again: pages of a map that stays
+    open count towards the process's resident memory once touched (up to the whole 4 GB folder),
+    while a copied block is all that stays in memory here.
+    """
+
+    def __init__(self, folder):
+        self.folder = Path(folder)
+        self.n = int(np.load(self.folder / "t.npy", mmap_mode="r").shape[0])
+
+    def read(self, name, a, b) -> np.ndarray:
+        m = np.load(self.folder / f"{name}.npy", mmap_mode="r")
+        out = np.array(m[a:b], dtype=float)
+        del m
+        return out
+
+
 class _Running:
     """Cumulative trapezoidal integral over consecutive blocks (lpvff.signals.integral, continued)."""
 
@@ -113,18 +132,18 @@ class _Running:
 
 
 def blocks(cols, block: int):
-    """Yield ``(rows, rho, regressors, w)`` block by block from memory-mapped columns."""
-    N = cols["t"].shape[0]
-    Ts = float((cols["t"][-1] - cols["t"][0]) / (N - 1))
+    """Yield ``(rows, rho, regressors, w)`` block by block from the :class:`Columns` ``cols``."""
+    N = cols.n
+    Ts = float((cols.read("t", N - 1, N)[0] - cols.read("t", 0, 1)[0]) / (N - 1))
     c = Ts**2 / 12
-    u0, y0 = float(cols["u"][0]), float(cols["y"][0])
+    u0, y0 = float(cols.read("u", 0, 1)[0]), float(cols.read("y", 0, 1)[0])
     I_u, I_wd, I_y = _Running(Ts), _Running(Ts), _Running(Ts)
     du0 = None
     for a in range(0, N, block):
         b = min(N, a + block)
         lo, hi = max(0, a - 1), min(N, b + 1)
-        u_ext = np.asarray(cols["u"][lo:hi], dtype=float)
-        y_ext = np.asarray(cols["y"][lo:hi], dtype=float)
+        u_ext = cols.read("u", lo, hi)
+        y_ext = cols.read("y", lo, hi)
         cut = slice(a - lo, u_ext.size - (hi - b))
         du = np.gradient(u_ext, Ts, edge_order=2)[cut]
         d2 = np.empty(y_ext.size)
@@ -139,7 +158,7 @@ def blocks(cols, block: int):
         wd = I_u(u) - c * (du - du0)
         w = I_wd(wd) - c * (u - u0)
         reg = {"velocity": I_y(y - y0), "acceleration": y - y0, "snap": d2[cut]}
-        yield slice(a, b), np.asarray(cols["rho"][a:b], dtype=float), reg, w
+        yield slice(a, b), cols.read("rho", a, b), reg, w
 
 
 # -------------------------------------------------------------- identify
@@ -152,17 +171,17 @@ def identify(folder, block: int = 2**20, subsample: int = 200000, accuracy: floa
 
     t0 = time.perf_counter()
     folder = Path(folder)
-    cols = {c: np.load(folder / f"{c}.npy", mmap_mode="r") for c in COLUMNS}
-    N = cols["t"].shape[0]
+    cols = Columns(folder)
+    N = cols.n
     q = max(1, N // subsample)
     # pass 1: the strided subsample (and the rho range)
     keep = {"rho": [], "w": [], "velocity": [], "acceleration": [], "snap": []}
     lo, hi = np.inf, -np.inf
     for rows, rho, reg, w in blocks(cols, block):
         sel = slice((-rows.start) % q, None, q)
-        keep["rho"].append(rho[sel]), keep["w"].append(w[sel])
-        for k, v in reg.items():
-            keep[k].append(v[sel])
+        keep["rho"].append(rho[sel].copy()), keep["w"].append(w[sel].copy())   # copies: a view would
+        for k, v in reg.items():                                               # keep the whole block
+            keep[k].append(v[sel].copy())
         lo, hi = min(lo, rho.min()), max(hi, rho.max())
     keep = {k: np.concatenate(v) for k, v in keep.items()}
     rr = np.array([lo, hi])
