@@ -2,7 +2,7 @@
 
 Run from the repository root::
 
-    python benchmarks/scaling.py            # full sweep, N = 1e3 ... 1e6, writes scaling_results.json
+    python benchmarks/scaling.py            # full sweep, N = 1e3 ... 1e7, writes scaling_results.json
     python benchmarks/scaling.py --quick    # a short sweep (smoke run, not written unless --json)
 
 Every measurement is one fresh ``python -m lpvff identify DATA.npz --solver S --json OUT``
@@ -61,7 +61,7 @@ BOUNDS = (0.5, 1.0, 4.0, 16.0)
 DWELL = 0.2              # s, rest between moves
 SEED = 0
 
-SCALABLE_N = (1000, 2000, 4000, 8000, 16000, 32000, 100000, 300000, 1000000)
+SCALABLE_N = (1000, 2000, 4000, 8000, 16000, 32000, 100000, 300000, 1000000, 3000000, 10000000)
 EXACT_N = (1000, 2000, 3000)
 
 
@@ -269,16 +269,16 @@ out = {}
 t = T(); import numpy as np; out["import numpy"] = T() - t
 t = T(); import lpvff.cli, lpvff.dataio; out["import lpvff.cli, lpvff.dataio"] = T() - t
 t = T(); import scipy.linalg, scipy.optimize; out["import scipy.linalg, scipy.optimize (the estimator)"] = T() - t
-t = T(); import scipy.signal; out["import scipy.signal (lpvff.signals: low-pass filter)"] = T() - t
 t = T(); import lpvff.identification; out["import lpvff.identification"] = T() - t
 from lpvff import estimator
-timers = {"fit: basis and feature matrix, QR": 0.0, "fit: hyperparameter search": 0.0, "fit (total)": 0.0}
+timers = {"fit: basis and features, blocked QR (one pass per basis)": 0.0, "fit: hyperparameter search": 0.0,
+          "fit (total)": 0.0}
 def timed(fn, key):
     def wrap(*a, **k):
         t = T(); r = fn(*a, **k); timers[key] += T() - t; return r
     return wrap
 KE = estimator.KernelEstimator
-KE._build_features = timed(KE._build_features, "fit: basis and feature matrix, QR")
+KE._build_features = timed(KE._build_features, "fit: basis and features, blocked QR (one pass per basis)")
 KE._optimize = timed(KE._optimize, "fit: hyperparameter search")
 KE.fit = timed(KE.fit, "fit (total)")
 t = T(); rec = lpvff.dataio.load_record(sys.argv[1]); lpvff.dataio.check_rho_spread(rec)
