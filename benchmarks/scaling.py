@@ -369,7 +369,7 @@ def plot_scaling(results: dict, path=None):
             axes[0].loglog(n, [r["seconds"] for r in rs], **kw)
             axes[1].loglog(n, [r["peak_bytes"] / 2**20 for r in rs], **kw)
     guide = results["raw"]["rows"] if "raw" in results else results["rows"]
-    ns = np.logspace(3, 6, 50)
+    ns = np.logspace(3, 7, 50)
     rs, re = _ok_rows(guide, "scalable"), _ok_rows(guide, "exact")
     if rs:
         big = rs[-1]
