@@ -75,10 +75,12 @@ class WeightStatistics:
     With ``[H | w] = Q [R z; 0 rho]`` (a QR factorisation), ``||w - H a||^2 = ||z - R a||^2 + r0``
     with ``r0 = ||w - Q Q^T w||^2``: the triangular ``R`` (K x P, K = min(n, P)), ``z = Q^T w``, ``r0``
     and the number of samples ``n`` fix the posterior and the marginal likelihood of every
-    Gaussian prior on ``a``.  The statistics are built block by block (:meth:`update`: a QR of the
-    running factor stacked on the new rows), so a record larger than memory can be reduced from
-    disk; two reductions of disjoint rows combine with :meth:`merge` (the order of the rows does
-    not matter).  :meth:`subset` gives the statistics of a subset of the columns without the data.
+    Gaussian prior on ``a``.  The statistics are built block by block (:meth:`update`), so a record
+    larger than memory can be reduced from disk; two reductions of disjoint rows combine with
+    :meth:`merge` (the order of the rows does not matter).  The blocks' triangular factors are
+    combined pairwise, as a binary tree (like pairwise summation): the rounding error then grows
+    with the logarithm of the number of blocks, not with the number itself, which matters for the
+    ill-conditioned feature matrices of nearly noise-free records.  :meth:`subset` gives the statistics of a subset of the columns without the data.
 
     ``layout`` names the columns: ``(term, basis, slice)`` triples (``basis`` a
     :class:`~lpvff.basis.HilbertBasis` or None for a single column), and ``sum_squares`` holds
@@ -92,7 +94,29 @@ class WeightStatistics:
         self.sum_squares = dict(sum_squares or {})
         self.rho_range = rho_range
         self.n = 0
-        self._Ra = np.zeros((0, self.P + 1))
+        self._levels = []            # level i: the factor of 2^i blocks, or None
+        self._combined = np.zeros((0, self.P + 1))
+
+    @property
+    def _Ra(self) -> np.ndarray:
+        """The triangular factor of ``[H | w]`` (at most P + 1 rows)."""
+        if self._combined is None:
+            parts = [r for r in self._levels if r is not None]
+            out = parts[0] if parts else np.zeros((0, self.P + 1))
+            for r in parts[1:]:
+                out = self._qr(np.vstack([r, out]))
+            self._combined = out
+        return self._combined
+
+    @_Ra.setter
+    def _Ra(self, value) -> None:
+        self._levels, self._combined = [np.asarray(value, dtype=float)], np.asarray(value, dtype=float)
+
+    def _qr(self, A) -> np.ndarray:
+        qr, _, _, info = lapack.dgeqrf(np.asarray(A, order="F"), overwrite_a=1)
+        if info != 0:
+            raise SolverError(f"QR of the data failed (LAPACK dgeqrf info {info})")
+        return np.triu(qr[:self.P + 1])
 
     # ------------------------------------------------------------ building
     def update(self, H_block, w_block) -> "WeightStatistics":
@@ -104,15 +128,19 @@ class WeightStatistics:
                              f"got {H_block.shape} and {w_block.shape}")
         if w_block.size == 0:
             return self
-        k = self._Ra.shape[0]
-        A = np.empty((k + w_block.size, self.P + 1), order="F")     # LAPACK's layout: no copy
-        A[:k] = self._Ra
-        A[k:, :self.P] = H_block
-        A[k:, self.P] = w_block
-        qr, _, _, info = lapack.dgeqrf(A, overwrite_a=1)
-        if info != 0:
-            raise SolverError(f"QR of the data failed (LAPACK dgeqrf info {info})")
-        self._Ra = np.triu(qr[:self.P + 1])
+        A = np.empty((w_block.size, self.P + 1), order="F")     # LAPACK's layout: no copy
+        A[:, :self.P] = H_block
+        A[:, self.P] = w_block
+        carry = self._qr(A)
+        for i, r in enumerate(self._levels):                   # binary-counter carry: merge equals
+            if r is None:
+                self._levels[i] = carry
+                break
+            carry = self._qr(np.vstack([r, carry]))
+            self._levels[i] = None
+        else:
+            self._levels.append(carry)
+        self._combined = None
         self.n += w_block.size
         return self
 
@@ -134,10 +162,8 @@ class WeightStatistics:
             out.sum_squares[k] = out.sum_squares.get(k, 0.0) + v
         if other.rho_range is not None:
             out.add_rho(other.rho_range)
-        out._Ra, out.n = self._Ra, self.n
-        if other._Ra.shape[0]:
-            out.update(other._Ra[:, :self.P], other._Ra[:, self.P])
-            out.n = self.n + other.n
+        out._Ra = self._qr(np.vstack([self._Ra, other._Ra])) if other._Ra.shape[0] else self._Ra
+        out.n = self.n + other.n
         return out
 
     # ------------------------------------------------------------ reading
