@@ -37,6 +37,7 @@ import numpy as np
 
 from . import signals
 from .errors import DataError, LpvffError
+from .basis import HilbertBasis
 from .estimator import KernelEstimator, LengthScaleMixture, integrate_length_scale
 from .feedforward import section52
 from .kernels import ConstantKernel, SquaredExponential
@@ -691,6 +692,22 @@ def to_json(ident: Identification, n: int | None = None) -> dict:
         "method": ident.processing.to_dict(),
         "fit_quality": fit_quality(ident),
     })
+    # bounded cost: the basis is capped (256 functions per dimension, 4096 for a tensor basis, 256 for a
+    # length-scale grid); say so when a cap, not the data, set its size
+    caps = {}
+    for b in est.blocks:
+        if b.basis is not None:
+            rr = np.asarray(est.rho_range_, dtype=float) if est.rho_range_ is not None else None
+            want = None
+            if rr is not None:
+                ell = b.kernel.length_scale if rr.ndim == 1 else b.kernel.length_scales
+                want = (HilbertBasis.for_data(rr, float(ell), accuracy=est.accuracy, max_M=10**6).M if rr.ndim == 1
+                        else None)
+            caps[b.name] = {"basis_functions": int(b.basis.M),
+                            "capped": bool(want is not None and want > b.basis.M)}
+    if ident.mixture is not None:
+        caps["length_scale_grid_capped"] = bool(ident.mixture.capped)
+    out["limits"] = caps
     if ident.mixture is not None:
         out[f"{ident.mixture.term}_length_scale_posterior"] = {
             "length_scale": ident.mixture.length_scales.tolist(), "weight": ident.mixture.weights.tolist()}
