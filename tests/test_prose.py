@@ -63,7 +63,6 @@ NOT_YET_CONVERTED = {
     "05_measured_data": "issue 14: being rewritten (residual traced by hand), prose not yet glued",
     "a1_scaling": "issue 14: appendix prose not yet glued (M = 8 / 18 vs the printed 13 / 32)",
     "a2_reproducibility": "issue 14: appendix prose not yet glued",
-    "07_robot": "chapter draft of the robot branch (multi-dimensional rho), prose not yet glued",
 }
 
 PAPER_STROKE = "paper Section 5.1: the reference and rho move from 0.2 m to 0.8 m"
