@@ -228,12 +228,17 @@ MAX_NUISANCE = 20
 
 
 def _still(t, y):
-    """Samples where the (smoothed) axis rests: speed below 1e-3 of its peak."""
+    """Samples where the axis rests: the speed of a 10 ms moving average below 1e-3 of its peak
+    (cumulative sums: O(N), no filter design, nothing to import)."""
     Ts = signals.sample_time(t)
-    ys = signals.lowpass(t, y, min(0.05 / Ts, 50.0)) if t.size > 30 else y
-    v = np.abs(np.gradient(ys, Ts))
+    y = np.asarray(y, dtype=float)
+    k = int(min(max(1, round(0.01 / Ts)), max(1, y.size // 4)))
+    c = np.concatenate([[0.0], np.cumsum(y - y[0])])
+    ys = (c[k:] - c[:-k]) / k
+    v = np.abs(np.diff(ys)) / Ts
+    v = np.concatenate([v, np.full(y.size - v.size, v[-1] if v.size else 0.0)])
     vmax = float(v.max()) if v.size else 0.0
-    return v < 1e-3 * vmax if vmax > 0 else np.ones(t.size, bool)
+    return v < 1e-3 * vmax if vmax > 0 else np.ones(y.size, bool)
 
 
 def rest_origin(t, y, span: float = 0.1) -> float:

@@ -76,3 +76,23 @@ def test_record_that_does_not_start_at_zero_needs_the_initial_conditions(there_a
     right = identify(d.t, d.u, d.y, d.rho).theta_velocity
     assert abs(right - P.c2) < 0.05 * P.c2
     assert abs(wrong - P.c2) > 10 * abs(right - P.c2)
+
+
+def test_positions_are_measured_from_the_mean_of_the_leading_rest():
+    """rest_origin: the mean of the leading rest, within sigma / sqrt(samples) of the true start, where
+    the first sample alone is off by sigma; a record that does not start at rest keeps its first sample."""
+    from lpvff.identification import rest_origin
+
+    t = 2e-3 * np.arange(2000)
+    y = 0.2 + 0.3 * (1 + np.tanh((t - 2.0) / 0.1)) / 2          # rests for about 1.5 s, then moves
+    sigma = 1e-6
+    errors_mean, errors_first = [], []
+    for seed in range(20):
+        noisy = y + sigma * np.random.default_rng(seed).standard_normal(t.size)
+        errors_mean.append(rest_origin(t, noisy) - 0.2)
+        errors_first.append(noisy[0] - 0.2)
+    # at most 0.1 s of rest (50 samples) is averaged: sigma / sqrt(50) = 1.4e-7
+    assert np.sqrt(np.mean(np.square(errors_mean))) < 0.3 * sigma
+    assert np.sqrt(np.mean(np.square(errors_first))) > 0.6 * sigma
+    moving = 0.2 + 0.1 * t
+    assert rest_origin(t, moving) == moving[0]
