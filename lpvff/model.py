@@ -236,8 +236,11 @@ class ModelSpec:
             d = d["model"].get("spec") if isinstance(d["model"], Mapping) else None
         try:
             return cls.from_dict(d, str(path))
-        except LpvffError:
-            raise
+        except LpvffError as exc:
+            text = str(exc)
+            if text.startswith(str(path)):
+                raise
+            raise LpvffError(f"{path}: {text}") from None
         except (TypeError, ValueError) as exc:
             raise LpvffError(f"{path}: not a valid model spec ({exc})") from None
 
@@ -679,4 +682,9 @@ def load_model(path) -> FeedforwardModel:
     d = _read_json(path, "model")
     if not isinstance(d, Mapping) or "model" not in d:
         raise LpvffError(f"{path}: not a model file (no 'model' key; write one with identify --json)")
-    return FeedforwardModel.from_dict(d["model"], f"{os.fspath(path)}: model")
+    where = f"{os.fspath(path)}: model"
+    try:
+        return FeedforwardModel.from_dict(d["model"], where)
+    except LpvffError as exc:
+        text = str(exc)
+        raise LpvffError(text if text.startswith(os.fspath(path)) else f"{where}: {text}") from None
