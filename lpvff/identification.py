@@ -242,14 +242,16 @@ def _still(t, y):
 
 
 def rest_origin(t, y, span: float = 0.1) -> float:
-    """Where an experiment's positions are measured from: the mean of its leading rest (at most ``span``
-    seconds), or its first sample when it does not start at rest."""
+    """Where a noisy experiment's positions are measured from: the mean of the first half of its leading
+    rest (at most ``span`` seconds; the second half may hold the slow start of the move), or its first
+    sample when it does not start at rest.  Noise-free records (``method="raw"``) keep the first sample,
+    which is exact there."""
     t, y = np.asarray(t, dtype=float), np.asarray(y, dtype=float)
     if t.size < 10:
         return float(y[0])
     still = _still(t, y)
     lead = int(np.argmin(still)) if not still.all() else still.size
-    m = min(lead, max(1, int(span / signals.sample_time(t))))
+    m = min(lead // 2, max(1, int(span / signals.sample_time(t))))
     return float(np.mean(y[:m])) if m >= 5 else float(y[0])
 
 
@@ -503,8 +505,7 @@ def _term_of(spec: ModelSpec, column: str) -> str:
 
 def _fit_raw(spec, t, y, rho, w, parts, cutoff, sig, solver, kernels, n_restarts, random_state,
              noise_model="w", stick_fraction=STICK_FRACTION):
-    regs = [model_regressors(spec, t[s], y[s], smooth=signals.lowpass(t[s], y[s], cutoff),
-                             origin=rest_origin(t[s], y[s])) for s in parts]
+    regs = [model_regressors(spec, t[s], y[s], smooth=signals.lowpass(t[s], y[s], cutoff)) for s in parts]
     reg = {c: np.concatenate([r[c] for r in regs]) for c in spec.columns}
     if noise_model == "increments":
         n = spec.integrations
