@@ -62,7 +62,6 @@ BOOK = ROOT / "book"
 NOT_YET_CONVERTED = {
     "05_measured_data": "issue 14: being rewritten (residual traced by hand), prose not yet glued",
     "a1_scaling": "issue 14: appendix prose not yet glued (M = 8 / 18 vs the printed 13 / 32)",
-    "a2_reproducibility": "issue 14: appendix prose not yet glued",
 }
 
 PAPER_STROKE = "paper Section 5.1: the reference and rho move from 0.2 m to 0.8 m"
@@ -106,6 +105,12 @@ ALLOWED: dict[str, dict[str, str]] = {
         "1 m/s": "paper Fig. 6: u_dyn is drawn for r'' = 1 m/s^2",
         "20 m/s": "paper Fig. 6: u_dyn is drawn for r''' = 20 m/s^3",
         "6 Hz": "exercise 1 states the stiffer bandwidth it asks about",
+    },
+    "a2_reproducibility": {
+        "3.10": "setup: the oldest Python the package supports (pyproject.toml)",
+        "10^{-5}": "a bound that tests/test_simulation.py asserts (step halving), not a measured value",
+        "10^{-12}": "setup: the estimator's lower bound on the noise variance (lpvff.estimator)",
+        "10^{-20}": "setup: the noisy identifiers' lower bound on the noise variance (lpvff.identification)",
     },
     "06_noise": {
         "0.8 m": PAPER_STROKE,
