@@ -60,7 +60,6 @@ BOOK = ROOT / "book"
 
 # ------------------------------------------------------------------ configuration
 NOT_YET_CONVERTED = {
-    "05_measured_data": "issue 14: being rewritten (residual traced by hand), prose not yet glued",
     "a1_scaling": "issue 14: appendix prose not yet glued (M = 8 / 18 vs the printed 13 / 32)",
 }
 
@@ -111,6 +110,41 @@ ALLOWED: dict[str, dict[str, str]] = {
         "10^{-5}": "a bound that tests/test_simulation.py asserts (step halving), not a measured value",
         "10^{-12}": "setup: the estimator's lower bound on the noise variance (lpvff.estimator)",
         "10^{-20}": "setup: the noisy identifiers' lower bound on the noise variance (lpvff.identification)",
+    },
+    "05_measured_data": {
+        "1 kHz": "the EMPS data's sampling rate (Janot et al. 2019), at which the recipe differentiates",
+        "24.8 s": "the EMPS records' length (24841 samples at 1 kHz), from the data",
+        "4.08 %": "the EMPS publication: the inverse model's relative error on the estimation record",
+        "5.98 %": "the EMPS publication: the inverse model's relative error on the validation record",
+        "3.11 %": "the EMPS publication: the asymmetric-friction model's relative error (estimation)",
+        "100 Hz": "the published recipe's Butterworth cutoff, and the rate of the 10x decimated 1 kHz data",
+        "40 Hz": "the published recipe's decimation-filter cutoff (Chebyshev I, order 8), a setting",
+        "240.4 N": "the EMPS publication: F_v^- = 240.4 N s/m (lpvff.diagnosis.PUBLISHED_EMPS)",
+        "3.16 N": "the EMPS publication: the offset -3.1648 N (lpvff.diagnosis.PUBLISHED_EMPS)",
+        "25 ms": "setting: the delay search's minimum range at fast sampling (lpvff.diagnosis, 0.025 s)",
+        "10^6": "an illustrative record size for the QR's cost, not a result",
+        "2 %": "settings: STICK_FRACTION (rest samples left out) and the offset/stiffness tolerances "
+               "tests/test_diagnosis.py asserts (rel=0.02)",
+        "3 %": "a tolerance tests/test_diagnosis.py asserts for the Coulomb level (rel=0.03)",
+        "0.2 %": "a tolerance tests/test_diagnosis.py asserts for the cogging period (rel=2e-3)",
+        "0.3 mm": "side research for the chapter (eps <= 0.3 mm/s changes the fit little), a range not computed here",
+        "0.3 ms": "setting: the delay tau = 3e-4 s the cell fixes and evaluates",
+        "10^{-3}": "setting: the tanh smoothing 1e-3 m/s of the simulated Coulomb friction",
+        "0.3 N": "setting: the simulated plant's Coulomb force F_c = 0.3 N",
+        "1 mm": "setting: the simulated friction's smoothing, 1 mm/s",
+        "10^{-7}": "setting: the simulated position noise, 1e-7 m",
+        "0.2 m": "setting: a waypoint of the simulated references (0.2 -> 0.8 -> 0.3 m), " + PAPER_STROKE,
+        "0.8 m": "setting: a waypoint of the simulated references (0.2 -> 0.8 -> 0.3 m), " + PAPER_STROKE,
+        "0.3 m": "setting: a waypoint of the simulated references (0.2 -> 0.8 -> 0.3 m)",
+        "0.5 ms": "setting: a sample time of the sweep's cases (2, 1 and 0.5 ms)",
+        "5 mm": "setting: the cogging period of a sweep case",
+        "0.05 m": "setting: the cogging period of the command-line example's plant",
+        "0.2 N": "setting: the amplitude of a side-research Gaussian bump",
+        "0.1 m": "setting: the width of a side-research Gaussian bump",
+        "6 ms": "history: the spurious delay of an earlier diagnosis version, not computed by the current code",
+        "0.35 mN": "history: the spurious cogging of the first diagnosis version, not computed by the current code",
+        "1.7 %": "history: the first version's period error on a single move, not computed by the current code",
+        "11 %": "history: the first version's sticking-friction error, not computed by the current code",
     },
     "06_noise": {
         "0.8 m": PAPER_STROKE,
