@@ -59,9 +59,7 @@ ROOT = Path(__file__).resolve().parents[1]
 BOOK = ROOT / "book"
 
 # ------------------------------------------------------------------ configuration
-NOT_YET_CONVERTED = {
-    "a1_scaling": "issue 14: appendix prose not yet glued (M = 8 / 18 vs the printed 13 / 32)",
-}
+NOT_YET_CONVERTED: dict[str, str] = {}
 
 PAPER_STROKE = "paper Section 5.1: the reference and rho move from 0.2 m to 0.8 m"
 PAPER_RHO_BAR = "paper Section 5.2: LTI feedforward takes the true parameters at rho = 0.5 m"
@@ -158,6 +156,42 @@ ALLOWED: dict[str, dict[str, str]] = {
         "10 %": "issue 6's target for theta_3 at 1e-6 m, drawn in the figure",
         "3 Hz": "the fixed low-pass of lpvff.iv's instruments, a setting",
         "0.15 m": "the identification experiment's step, a setting (IdentificationExperiment.waypoints)",
+    },
+    "a1_scaling": {
+        "8N": "a definition: a float64 takes 8 bytes, so the N x N matrix G takes 8N^2 bytes",
+        "1810": "paper Section 5.1: the identification record has 1810 samples",
+        "20 kHz": "the sample rates of real motion stages the appendix speaks of (10 to 20 kHz), an illustration",
+        "10^3": "setup: the smallest record size of the sweep (benchmarks/scaling.py, 10^3 ... 10^7)",
+        "10^4": "a definition: one second at 10 kHz is 10^4 samples",
+        "2 × 10^4": "a definition: one second at 20 kHz is 2 x 10^4 samples",
+        "10^5": "setup: a record size of the sweep (20 s at 5 kHz)",
+        "10^6": "setup: a record size of the sweep (20 s at 50 kHz) and of the simulated closed-loop record; issue 11's 2 s target is set at 10^6",
+        "10^7": "setup: the largest record size of the sweep; issue 11's 15 s target is set at 10^7",
+        "10^8": "setup: the record size of benchmarks/big_record.py's run (--n 1e8)",
+        "1e8": "setup: the --n argument of the benchmarks/big_record.py command shown",
+        "20 s": "setup: every constructed record spans 20 s of moves (benchmarks/scaling.py)",
+        "0.2 s": "setup: the rests between the constructed moves (benchmarks/scaling.py)",
+        "10^{-7}": "setup: the force-noise density 1e-7 N/sqrt(Hz) (benchmarks/scaling.FORCE_NOISE); "
+                   "also the agreement of a development run, measured once and not recomputed by the book",
+        "5 kHz": "setup: the sample rate of the 10^5-sample record (20 s)",
+        "50 kHz": "setup: the sample rate of the 10^6-sample record (20 s)",
+        "0.1 %": "the tolerance tests/test_scalable.py asserts (scalable vs exact, 0.1 % of max)",
+        "10^{-6}": "a bound tests/test_scalable.py asserts (the relative error as the basis grows), not a result here",
+        "10^{-12}": "setup: the estimator's lower bound on the noise variance (lpvff.estimator)",
+        "10^{12}": "the reciprocal of the 1e-12 noise-variance floor (normalised G), an order of magnitude, not measured",
+        "5 s": "setting: a reference line plot_scaling draws (axhline 5.0)",
+        "10^{-3}": "setting: lpvff.identification.RAW_NOISE_LIMIT = 1e-3, the noise-robust default's threshold",
+        "2 s": "issue 11's target: CPU time for 10^6 samples",
+        "15 s": "issue 11's target: CPU time for 10^7 samples",
+        "4096": "setting: the blocked QR's block of 4096 rows (lpvff.estimator)",
+        "7.9 %": "history: the error of the former reduction at 10^7 samples, not computed by the current code",
+        "1 kHz": "setup: the sample rate of the simulated closed-loop record (and of big_record.py's tile)",
+        "5 × 10^{-5}": "measured once on a simulated closed-loop record during development, not recomputed by the book",
+        "39.6 s": "measured once by benchmarks/big_record.py (run shown), not recomputed by the book",
+        "27.6 s": "measured once by benchmarks/big_record.py (run shown), not recomputed by the book",
+        "265": "measured once by benchmarks/big_record.py (run shown), not recomputed by the book",
+        "7.5 × 10^{-4}": "measured once by benchmarks/big_record.py (run shown), not recomputed by the book",
+        "10 s": "an illustration: a typical identification experiment of 5 to 10 s",
     },
 }
 
