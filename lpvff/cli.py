@@ -152,6 +152,9 @@ def build_parser() -> argparse.ArgumentParser:
         help="write a CSV with columns t,u_ff_before,u_ff_after for the reference",
     )
     p.add_argument("--plot", metavar="FILE.png", help="write a figure of the diagnosis")
+    p.add_argument("--model", metavar="SPEC",
+                   help="start from this declared model spec (any terms, integrations 1 or 2, several rho) "
+                   "instead of the paper's; the search then runs on the one estimator's evidence on every sample")
     p.set_defaults(func=cmd_diagnose)
     return parser
 
@@ -535,7 +538,7 @@ def _feedforward_csv(t, before, after, n_expected: int) -> str:
 
 
 def cmd_diagnose(args) -> int:
-    outputs = _Outputs(inputs=[args.data, args.validation, args.reference])
+    outputs = _Outputs(inputs=[args.data, args.validation, args.reference, args.model])
     json_path = outputs.declare("--json", args.json)
     ff_path = outputs.declare("--feedforward", args.feedforward)
     plot_path = outputs.declare("--plot", args.plot)
@@ -548,11 +551,14 @@ def cmd_diagnose(args) -> int:
     else:
         reference = Record(t=record.t, r=record.r, rho=record.rho, u=None, y=None, source=record.source)
 
-    from lpvff.diagnosis import diagnose
+    from lpvff.diagnosis import diagnose, diagnose_spec
 
+    if args.model and plot_path:
+        raise DataError("--plot draws the diagnosis of the paper's model; with --model use identify --plot on the result")
+    spec = ModelSpec.load(args.model) if args.model else None
     progress = Progress(quiet=args.quiet)
     with progress.stage(f"diagnosing ({record.n} samples)"):
-        result = diagnose(record, validation=validation)
+        result = diagnose_spec(record, spec, validation) if spec else diagnose(record, validation=validation)
     progress.done()
     summary = dict(result.to_dict())
     summary["faults"] = faults.as_dict()

@@ -101,7 +101,8 @@ from lpvff.errors import DataError, LpvffError
 from lpvff.estimator import KernelEstimator
 from lpvff.functions import Polynomial, constant
 from lpvff.kernels import ConstantKernel
-from lpvff.model import FeedforwardModel, ModelSpec
+from lpvff.identification import identify
+from lpvff.model import FeedforwardModel, ModelSpec, Reference, Term
 
 __all__ = [
     "diagnose", "DiagnosisResult", "Model", "evidence", "filtered_columns", "load_emps", "emps_paths", "refit", "evaluate",
@@ -1212,3 +1213,172 @@ def plot_tracking(t, errors: dict):
     ax.legend(fontsize=8)
     fig.tight_layout()
     return fig
+
+
+# --------------------------------------------------------------------------
+# the search on a declared model (diagnose --model SPEC)
+# --------------------------------------------------------------------------
+
+#: Candidate periods tried per cogging step: the strongest lines of the residual against position.
+SPEC_COGGING_LINES = 3
+
+
+@dataclass(frozen=True)
+class SpecDiagnosis:
+    """Outcome of :func:`diagnose_spec`: the declared baseline, the terms added, the final model."""
+
+    baseline: object                 # lpvff.identification.Identification of the declared spec
+    final: object                    # ... of the spec with the added terms
+    steps: tuple
+    before: dict
+    after: dict
+    validation: dict | None
+    candidates: tuple
+    noise_model: str
+
+    @property
+    def effects(self) -> list:
+        return [s["effect"] for s in self.steps]
+
+    def model(self) -> FeedforwardModel:
+        return self.final.model
+
+    def to_dict(self) -> dict:
+        out = {"effect": self.effects[0] if self.effects else "none", "effects": list(self.effects),
+               "steps": [dict(s) for s in self.steps],
+               "rms_before": self.before["rms"], "rms_after": self.after["rms"],
+               "relative_error_before": self.before["relative_error"],
+               "relative_error_after": self.after["relative_error"],
+               "baseline_terms": [t.name for t in self.baseline.spec.terms],
+               "settings": {"threshold_nats": THRESHOLD, "noise_model": self.noise_model,
+                            "search": "declared model (--model): evidence of the one KernelEstimator, "
+                                      "every sample, cogging periods from the residual's lines against position"},
+               "candidates": list(self.candidates),
+               "model": self.model().to_dict(),
+               "model_parameters": {c: float(self.final.theta(c, self.final.rho[:1])[0])
+                                    for t in self.final.spec.terms if t.kernel == "constant" for c in t.columns}}
+        if self.validation is not None:
+            out["validation"] = dict(self.validation)
+        return out
+
+    def feedforward(self, reference: Record):
+        """``(t, u_ff_before, u_ff_after)`` for a reference record (t, r, rho)."""
+        ref = Reference.from_samples(reference.t, reference.r, reference.rho)
+        return ref.t, self.baseline.model.force(ref)["u_ff"], self.final.model.force(ref)["u_ff"]
+
+
+def _force_residual(model: FeedforwardModel, record: Record) -> np.ndarray:
+    """``u`` minus the model's force on the record's *measured* motion (the inverse model), one
+    experiment at a time (nothing is differentiated across a boundary)."""
+    parts = []
+    for part in (record.experiments() if record.experiment is not None else [record]):
+        ref = Reference.from_samples(part.t, part.y, part.rho)
+        parts.append(np.asarray(part.u, float) - model.force(ref)["u_ff"])
+    return np.concatenate(parts)
+
+
+def _model_error(model: FeedforwardModel, record: Record) -> dict:
+    res = _force_residual(model, record)
+    return {"rms": float(np.sqrt(np.mean(res**2))),
+            "relative_error": float(np.linalg.norm(res) / np.linalg.norm(record.u))}
+
+
+def _cogging_lines(res, y, k: int) -> list:
+    """The ``k`` strongest periods of a force residual as a function of position (binned means, FFT)."""
+    pos = np.asarray(y, float)
+    lo, hi = float(pos.min()), float(pos.max())
+    nb = 8192
+    bins = np.clip(((pos - lo) / max(hi - lo, 1e-300) * nb).astype(int), 0, nb - 1)
+    sums = np.bincount(bins, weights=res, minlength=nb)
+    counts = np.bincount(bins, minlength=nb)
+    prof = np.where(counts > 0, sums / np.maximum(counts, 1), 0.0)
+    power = np.abs(np.fft.rfft(prof - prof.mean())) ** 2
+    power[:3] = 0.0                                   # the record's own stroke, not a periodic force
+    top = np.argsort(power)[::-1][:k]
+    return [float((hi - lo) / m) for m in top if m > 0]
+
+
+def diagnose_spec(record: Record, spec: ModelSpec, validation: Record | None = None, *,
+                  threshold: float = THRESHOLD, max_steps: int = 3, method: str = "raw") -> SpecDiagnosis:
+    """Extend a declared model by the effects its evidence supports (``diagnose --model SPEC``).
+
+    The baseline is ``spec`` fitted by :func:`lpvff.identification.identify` (every sample,
+    ``method``, the spec's noise model held fixed for every candidate, so that the evidences are of
+    the same data).  Candidates are terms: ``coulomb`` and ``offset`` (when the spec has none) and
+    ``cogging`` at the :data:`SPEC_COGGING_LINES` strongest periods of the residual against position.
+    A candidate is added when its gain in log marginal likelihood minus the search penalty
+    ``log(number of trials)`` exceeds ``threshold`` nats and the model's force on the measured motion
+    fits the record better with it (else it is listed in ``candidates`` as rejected, with why); then
+    the search repeats.  Errors are of the
+    model's force on the measured motion (inverse model), on ``record`` and on ``validation``.
+    """
+    noise = spec.noise_model
+    kw = dict(experiment=record.experiment, method=method, noise_model=noise, stick_fraction=0.0)
+
+    def fit(s):
+        return identify(record.t, record.u, record.y, record.rho, spec=s, **kw)
+
+    current, ident = spec, fit(spec)
+    baseline = ident
+    steps, table = [], []
+    for _ in range(max_steps):
+        lml0 = ident.estimator.log_marginal_likelihood_physical()
+        names = {t.regressor for t in current.terms}
+        trials = []
+        if "coulomb" not in names:
+            trials.append(("coulomb_friction", Term("coulomb", "coulomb")))
+        if "offset" not in names:
+            trials.append(("force_offset", Term("offset", "offset")))
+        if "cogging" not in names:
+            res = _force_residual(ident.model, record)
+            for period in _cogging_lines(res, record.y, SPEC_COGGING_LINES):
+                trials.append(("cogging", Term("cogging", "cogging", period=period)))
+        if not trials:
+            break
+        scored = []
+        for effect, term in trials:
+            try:
+                cand = fit(current.with_terms(term))
+            except LpvffError:
+                continue
+            gain = cand.estimator.log_marginal_likelihood_physical() - lml0
+            scored.append((gain, effect, term, cand))
+            table.append({"effect": effect, "gain": float(gain),
+                          **({"period": float(term.period)} if term.period else {})})
+        if not scored:
+            break
+        penalty = float(np.log(len(trials)))
+        gain, effect, term, cand = max(scored, key=lambda s: s[0])
+        if not gain - penalty > threshold:
+            break
+        # a consistency check the evidence cannot make: the force the extended model predicts from the
+        # measured motion must fit the record better (a term the w domain cannot carry, e.g. a ripple
+        # above the Nyquist frequency that integration attenuates, gains evidence and loses force)
+        m = _model_error(cand.model, record)
+        m0 = _model_error(ident.model, record)
+        if not m["relative_error"] < m0["relative_error"]:
+            table.append({"effect": effect, "rejected": "the force error on the record rises from "
+                          f"{m0['relative_error']:.4g} to {m['relative_error']:.4g} with it",
+                          "gain": float(gain), **({"period": float(term.period)} if term.period else {})})
+            break
+        current, ident = current.with_terms(term), cand
+        params = {c: float(ident.theta(c, ident.rho[:1])[0]) for c in term.columns}
+        if term.period:
+            params["period"] = float(term.period)
+        steps.append({"effect": effect, "evidence": float(gain), "search_penalty": penalty, "parameters": params,
+                      "rms": m["rms"], "relative_error": m["relative_error"]})
+    if steps:
+        # the evidences compare fits on every sample; the reported model is refitted the way identify
+        # fits the found spec (a friction term leaves the stick phase out, as identify does)
+        ident = identify(record.t, record.u, record.y, record.rho, spec=current, experiment=record.experiment,
+                         method=method, noise_model=noise)
+        for step in steps:
+            cols = [c for c in current.columns if c in step["parameters"]]
+            step["parameters"].update({c: float(ident.theta(c, ident.rho[:1])[0]) for c in cols})
+    before, after = _model_error(baseline.model, record), _model_error(ident.model, record)
+    val = None
+    if validation is not None:
+        vb, va = _model_error(baseline.model, validation), _model_error(ident.model, validation)
+        val = {"rms_before": vb["rms"], "rms_after": va["rms"],
+               "relative_error_before": vb["relative_error"], "relative_error_after": va["relative_error"]}
+    return SpecDiagnosis(baseline, ident, tuple(steps), before, after, val, tuple(table), noise)

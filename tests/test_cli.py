@@ -505,3 +505,11 @@ def test_no_command_subprocess(tmp_path):
     proc = run_cli(cwd=tmp_path)
     assert proc.returncode == 2
     assert "Traceback" not in proc.stderr
+
+
+def test_diagnose_model_with_plot_is_refused_in_one_line(data_file, tmp_path, capsys):
+    spec = tmp_path / "spec.json"
+    spec.write_text(json.dumps({"terms": [{"name": "acceleration", "regressor": "position"}]}))
+    assert main(["diagnose", str(data_file), "--model", str(spec), "--plot", str(tmp_path / "d.png")]) == 2
+    assert "--plot" in one_error_line(capsys.readouterr().err, "diagnose")
+    assert not (tmp_path / "d.png").exists()

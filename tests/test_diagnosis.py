@@ -387,3 +387,47 @@ def test_diagnose_model_file_gives_the_diagnosed_force(diagnosed, trajectory, tm
     R = trajectory(np.linspace(0, trajectory.duration, 700), 4)
     np.testing.assert_allclose(model.for_simulation("dynamic").force(R, R[:3]), result.final.evaluate(*R),
                                rtol=1e-10, atol=1e-10 * np.max(np.abs(result.final.evaluate(*R))))
+
+
+# ------------------------------------------------------ diagnose --model SPEC (a declared model)
+def _axis_record(disturbance, seed=0):
+    from lpvff.benchmark import BenchmarkSettings
+
+    s = BenchmarkSettings()
+    traj = multi_move([0.2, 0.8, 0.3, 0.7, 0.2], Bounds(0.5, 1.0, 4.0, 16.0), Ts=s.Ts, dwell=0.2)
+    n = int(round(traj.duration / s.Ts)) + 1
+    d = simulate(traj, None, controller=s.controller, Ts=s.Ts, substeps=s.substeps, disturbance=disturbance,
+                 noise=1e-8 * np.random.default_rng(seed).standard_normal(n))
+    return Record(**d.as_columns())
+
+
+def _declared_paper(noise="increments"):
+    from lpvff.model import ModelSpec
+
+    return ModelSpec.from_dict({"terms": [{"name": "velocity", "regressor": "integral"},
+                                          {"name": "acceleration", "regressor": "position"},
+                                          {"name": "snap", "regressor": "acceleration", "kernel": "se"}],
+                                "noise": noise})
+
+
+def test_diagnose_on_a_declared_model_finds_friction_and_cogging():
+    """From a declared spec: Coulomb friction, then cogging at the residual's line, each by the estimator's
+    evidence; the refitted parameters are the plant's (measured: Fc 0.30001 N, period 50.14 mm, +2121 and
+    +4458 nats); the force error on the record falls."""
+    record = _axis_record(lambda t, x: -0.3 * np.tanh(x[2] / 1e-3) + 0.2 * np.sin(2 * np.pi * x[0] / 0.05))
+    result = D.diagnose_spec(record, _declared_paper())
+    out = result.to_dict()
+    assert out["effects"] == ["coulomb_friction", "cogging"]
+    steps = {s["effect"]: s for s in out["steps"]}
+    assert steps["coulomb_friction"]["parameters"]["coulomb"] == pytest.approx(0.3, rel=0.01)
+    assert steps["cogging"]["parameters"]["period"] == pytest.approx(0.05, rel=0.01)
+    assert all(s["evidence"] > D.THRESHOLD for s in out["steps"])
+    assert out["relative_error_after"] < 0.5 * out["relative_error_before"]
+    assert out["model"]["spec"]["noise"] == "increments"
+
+
+def test_diagnose_on_a_declared_model_adds_nothing_to_a_clean_record():
+    record = _axis_record(None, seed=3)
+    out = D.diagnose_spec(record, _declared_paper()).to_dict()
+    assert out["effect"] == "none" and out["effects"] == []
+    assert out["relative_error_after"] == out["relative_error_before"]
