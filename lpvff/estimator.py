@@ -664,13 +664,11 @@ class KernelEstimator:
         return self
 
     def fit_r_factor(self, R, n: int) -> "KernelEstimator":
-        """Fit constant-parameter terms from weight statistics instead of samples.
+        """Fit constant-parameter terms from an R factor of their raw data (a thin :meth:`fit_statistics`).
 
-        ``R`` is the upper-triangular R factor of the raw data ``[phi_1 ... phi_P | w] = Q R``
-        (columns in the order of ``kernels``, ``w`` last; ``(P + 1, P + 1)``, or fewer rows when
-        there are fewer samples), ``n`` the number of samples. Every term must have a
-        :class:`~lpvff.kernels.ConstantKernel`. The likelihood, hyperparameters and posterior
-        are those :meth:`fit` gives on the samples; ``residual_`` is not available.
+        ``R`` is an R factor of ``[phi_1 ... phi_P | w] = Q R``, or a column subset of one (columns in the
+        order of ``kernels``, ``w`` last; at most ``P + 1`` rows), ``n`` the number of samples. Every term
+        must have a :class:`~lpvff.kernels.ConstantKernel`; the sums of squares are the column norms of ``R``.
         """
         R = np.asarray(R, dtype=float)
         names = list(self.kernels)
@@ -679,30 +677,12 @@ class KernelEstimator:
             raise ValueError(f"R must have {P + 1} columns (the terms, then w), got shape {R.shape}")
         if any(not isinstance(k, ConstantKernel) for k in self.kernels.values()):
             raise ValueError("fit_r_factor needs a ConstantKernel for every term")
-        norms = np.sqrt(np.sum(R**2, axis=0))
-        rms = norms / np.sqrt(n)
-        if self.operator is not None:
-            raise ValueError("fit_r_factor does not take an operator (apply it before reducing)")
-        self.rho_, self.N_ = None, int(n)
-        self.w_scale_ = float(rms[P]) or 1.0
-        self.rho_range_ = None
-        self.blocks = []
-        for j, name in enumerate(names):
-            if not rms[j] > 0:
-                raise ValueError(f"regressor {name} is identically zero: the data do not excite it")
-            self.blocks.append(_Block(name, self.kernels[name], float(rms[j]), None, None, slice(j, j + 1)))
-        Rn = R / np.concatenate([rms[:P], [self.w_scale_]])[None, :]
-        Ra = linalg.qr(Rn, mode="r", check_finite=False)[0] if Rn.shape[0] > 1 else Rn
-        K = min(P, Ra.shape[0])
-        self.H_ = None
-        self.P_ = P
-        self.all_weights_ = True
-        self.R_, self.z_ = Ra[:K, :P], Ra[:K, P]
-        self.r0_ = float(Ra[P, P] ** 2) if Ra.shape[0] > P else 0.0
-        theta0 = self._optimize(self._theta()) if self.optimize else self._theta()
-        self._apply(theta0)
-        self._posterior()
-        return self
+        norms2 = np.sum(R**2, axis=0)
+        stats = WeightStatistics(P, [(name, None, slice(j, j + 1)) for j, name in enumerate(names)],
+                                 {**{name: float(norms2[j]) for j, name in enumerate(names)}, "w": float(norms2[P])})
+        # a column subset of a triangular factor is not triangular: factor it again
+        stats._Ra, stats.n = (stats._qr(R) if R.shape[0] > 1 else R), int(n)
+        return self.fit_statistics(stats)
 
     def _basis_adequate(self):
         """The basis suits the tuned length scale: wide and rich enough, and not needlessly large."""
