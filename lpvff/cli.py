@@ -470,7 +470,7 @@ def cmd_feedforward(args) -> int:
         raise DataError(f"{args.reference}: the reference has {1 if rho.ndim == 1 else rho.shape[1]} scheduling "
                         f"variable(s), the model {model.dim}")
     outside = model.outside_range(rho)
-    if outside and not model._check_range(rho, RANGE_REFUSE):
+    if outside and not model.within_range(rho, RANGE_REFUSE):
         raise DataError(f"{args.reference}: {outside}: more than {100 * RANGE_REFUSE:g} % beyond it, where "
                         "theta is the prior's extrapolation; refused")
     r, rho_f = ref_rec.r, rho

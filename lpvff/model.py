@@ -464,7 +464,8 @@ class FeedforwardModel:
             raise LpvffError(f"the model has no parameter {name!r} (parameters: {', '.join(self.parameters)})")
         return self.parameters[name](rho, derivative)
 
-    def _check_range(self, rho, tolerance: float = 0.0):
+    def within_range(self, rho, tolerance: float = 0.0) -> bool:
+        """Whether ``rho`` stays inside the fitted range, widened by ``tolerance`` times its span."""
         lo, hi = (np.asarray(b, dtype=float) for b in zip(*self.rho_range)) if self.dim > 1 else self.rho_range
         rho = np.asarray(rho, dtype=float)
         rmin = rho.min(axis=0)
@@ -474,7 +475,7 @@ class FeedforwardModel:
 
     def outside_range(self, rho) -> str | None:
         """A sentence naming where ``rho`` leaves the fitted range, or None."""
-        if self._check_range(rho, 1e-9):
+        if self.within_range(rho, 1e-9):
             return None
         rho = np.asarray(rho, dtype=float)
         if self.dim == 1:
