@@ -71,7 +71,10 @@ def _offline() -> bool:
 
 def _mirror(name: str) -> Path:
     """``shared/data/<name>`` beside the repository that holds this package."""
-    return Path(__file__).resolve().parents[2] / "shared" / "data" / name
+    root = Path(__file__).resolve().parent
+    while (root / "__init__.py").exists():        # up to the folder that holds the package
+        root = root.parent
+    return root.parent / "shared" / "data" / name
 
 
 def _cache() -> Path:
