@@ -29,6 +29,13 @@ a careful engineer would do:
     no model here describes is not called a fault). An outlier is replaced by
     the polynomial through its neighbours; more than
     ``max(MIN_GLITCHES, GLITCH_FRACTION N)`` in one column are refused, with the rows.
+    A force with a snap feedforward steps at every snap switch (on the order of one switch per
+    hundred samples): the local scale leaves the places that stand out (and the two samples on each
+    side) out of its mean (:data:`EXCLUDE_PASSES`), and a window ends before the flagged places
+    beside it, so that a glitch between two steps is judged against the smooth force there. The
+    cost is O(N) and vectorised over every experiment at once: candidates block-wise, and the
+    flagged places judged in batches that share a window shape (each alternative model is a
+    projection of the window, :class:`_Geometry`); no cap counts the legitimate steps.
 ``join`` (split / refused)
     a jump of ``y`` where two experiments were joined in one file without an
     ``experiment`` column: the position itself jumps, by more than
@@ -90,8 +97,6 @@ MAX_GLITCH_WIDTH = 3
 #: A column with more outliers than max(MIN_GLITCHES, GLITCH_FRACTION * N) is refused.
 MIN_GLITCHES = 10
 GLITCH_FRACTION = 1e-3
-#: Screening gives up (refuses) beyond this many flagged places (or N / 100).
-MAX_CLUSTERS = 10000
 #: Samples on each side of a flagged cluster in the local fits.
 FIT_MARGIN = 10
 #: Polynomial degree of the local fits.
@@ -104,6 +109,18 @@ JUMP_MOTION_FACTOR = 2.0
 #: 0.18 % at a step of 5.7e-6 of the range, 1.8 % at 3.2e-5, 16 % at 3.2e-4 and 100 % at
 #: 5.7e-3 (``python benchmarks/faults_scaling.py theta``).
 COARSE_DAC = 3e-5
+#: Fewest samples of a local fit (a window cut short by the flagged places beside it).
+MIN_WINDOW = 14
+#: Fewest samples on each side of a cut in the local fits.
+JOIN_SIDE = 6
+#: Fewest samples of a local fit on each side of an outlier.
+GLITCH_SIDE = 3
+#: Passes that leave the places that stand out out of the local scale (steps beside a glitch).
+EXCLUDE_PASSES = 2
+#: Fewest samples left in a window for its scale to be used.
+MIN_SCALE_SAMPLES = 32
+#: A column's quantisation step is judged on its first this many values (a sort of them).
+QUANTUM_SAMPLES = 1 << 16
 #: Fewest resting samples at an experiment's start or end for the drift check.
 MIN_REST = 20
 #: A drift is reported when the line through the rest moves by more than this many
@@ -177,6 +194,11 @@ def _range(x: np.ndarray) -> float:
     return hi - lo
 
 
+def _quantum(x: np.ndarray) -> float | None:
+    """The quantisation step of a column, judged on its first :data:`QUANTUM_SAMPLES` values."""
+    return quantisation_step(x, QUANTUM_SAMPLES)
+
+
 def _noise(x: np.ndarray) -> float:
     """White-noise std of ``x`` from the MAD of its 4th differences (first block)."""
     s = np.asarray(x[:BLOCK], dtype=float)
@@ -192,7 +214,7 @@ def _noise(x: np.ndarray) -> float:
 @dataclass(frozen=True)
 class _Event:
     kind: str          # "glitch" or "join"
-    start: int         # glitch: first sample; join: first sample after the cut (local row)
+    start: int         # glitch: first sample; join: first sample after the cut (row of the column)
     width: int         # glitch width (0 for a join)
     size: float        # largest outlier deviation, or the jump in value at the cut
     slope_jump: float  # join only: jump of the slope [unit per sample]
@@ -201,183 +223,345 @@ class _Event:
     at_rest_after: bool = False
 
 
-def _local_scale(e_abs: np.ndarray, half: int) -> np.ndarray:
-    """Mean of ``e_abs`` over +-half samples around each, without the centre +-3 samples."""
-    n = e_abs.size
-    c = np.concatenate([[0.0], np.cumsum(e_abs)])
-    k = np.arange(n)
-    lo, hi = np.maximum(k - half, 0), np.minimum(k + half + 1, n)
-    ilo, ihi = np.maximum(k - 3, 0), np.minimum(k + 4, n)
-    total = (c[hi] - c[lo]) - (c[ihi] - c[ilo])
-    count = (hi - lo) - (ihi - ilo)
-    return total / np.maximum(count, 1)
+def _bounds_of(n: int, bounds) -> tuple[np.ndarray, np.ndarray]:
+    """``(starts, stops)`` of the experiments (one experiment of n rows when ``bounds`` is None)."""
+    if bounds is None:
+        return np.array([0]), np.array([n])
+    b = np.asarray([(s, e) for _, s, e in bounds], dtype=np.int64).reshape(-1, 2)
+    return b[:, 0], b[:, 1]
 
 
-def _candidate_clusters(x: np.ndarray, floor: float,
-                        cap: int) -> tuple[list[tuple[int, int, float, int]], bool]:
-    """``[(first, last, sigma_x, peak), ...]`` clusters of flagged rows, block-wise.
+class _WindowSums:
+    """Sums over +-HALF_WINDOW samples without the centre +-3, cut at a segment's ends and at the
+    experiments' boundaries (local ``[s0, s1)`` ranges): ``wsum(v)`` for any per-row ``v``."""
 
-    The flag is True when more than ``cap`` clusters were found (the scan stops there).
+    def __init__(self, L: int, s0: np.ndarray, s1: np.ndarray):
+        H = HALF_WINDOW
+        self.L = L
+        r = np.arange(L)
+        cnt = np.full(L, 2 * H + 1 - 7, dtype=float)
+        for part in (r[:H + 4], r[max(0, L - H - 4):]):
+            cnt[part] = ((np.minimum(part + H + 1, L) - np.maximum(part - H, 0))
+                         - (np.minimum(part + 4, L) - np.maximum(part - 3, 0)))
+        self.sel = None
+        if s0.size > 1:                             # only rows near a boundary need the cut
+            near = np.zeros(L + 1, dtype=np.int64)
+            for edge in (s0[1:], s1[:-1]):
+                np.add.at(near, np.clip(edge - H - 1, 0, L), 1)
+                np.add.at(near, np.clip(edge + H + 1, 0, L), -1)
+            sel = np.flatnonzero(np.cumsum(near[:L]) > 0)
+            which = np.searchsorted(s0, sel, side="right") - 1
+            e0, e1 = s0[which], s1[which]
+            self.sel = sel
+            self.wlo, self.whi = np.maximum(sel - H, e0), np.minimum(sel + H + 1, e1)
+            self.ilo, self.ihi = np.maximum(sel - 3, e0), np.minimum(sel + 4, e1)
+            cnt[sel] = (self.whi - self.wlo) - (self.ihi - self.ilo)
+        self.count = cnt
+
+    def __call__(self, v: np.ndarray) -> np.ndarray:
+        H, L = HALF_WINDOW, self.L
+        cp = np.zeros(L + 2 * H + 2)
+        np.cumsum(v, out=cp[H + 1:L + H + 1])
+        cp[L + H + 1:] = cp[L + H]
+        total = (cp[2 * H + 1:2 * H + 1 + L] - cp[:L]) - (cp[H + 4:H + 4 + L] - cp[H - 3:H - 3 + L])
+        if self.sel is not None:
+            c = cp[H:L + H + 1]                     # c[i] = sum of v[:i]
+            total[self.sel] = (c[self.whi] - c[self.wlo]) - (c[self.ihi] - c[self.ilo])
+        return total
+
+
+def _candidates(x: np.ndarray, floor: float, starts: np.ndarray, stops: np.ndarray):
+    """Flagged rows of ``x`` (block-wise, vectorised over every experiment at once).
+
+    Returns ``(rows, sigma, ratio)``: the rows whose |e| exceeds CANDIDATE_THRESHOLD local scales,
+    the local noise there and |e| in local scales. Nothing is computed across an experiment's
+    boundary: ``e`` needs two samples of the same experiment on each side, and the local scale's
+    window is cut at the boundaries.
     """
     n = x.size
     pad = HALF_WINDOW + 4
-    flagged: list[tuple[int, float, float]] = []
+    rows, sig, rat = [], [], []
     for lo in range(0, n, BLOCK):
         hi = min(n, lo + BLOCK)
         a, b = max(0, lo - pad), min(n, hi + pad)
         seg = np.asarray(x[a:b], dtype=float)
-        if seg.size < 5:
+        L = seg.size
+        if L < 5:
             continue
-        e = np.zeros(seg.size)
+        e = np.zeros(L)
         e[2:-2] = (seg[:-4] - 4 * seg[1:-3] + 6 * seg[2:-2] - 4 * seg[3:-1] + seg[4:]) / 6
-        ea = np.abs(e)
-        mad = 1.482602218505602 * float(np.median(ea[2:-2]))
-        scale = np.maximum(_MEAN_ABS * _local_scale(ea, HALF_WINDOW), max(mad, floor))
+        ea = np.abs(e, out=e)
+        # the experiments in this segment, as local [s0, s1) ranges
+        i0 = int(np.searchsorted(starts, a, side="right")) - 1
+        i1 = int(np.searchsorted(starts, b - 1, side="right")) - 1
+        s0 = np.maximum(starts[i0:i1 + 1], a) - a
+        s1 = np.minimum(stops[i0:i1 + 1], b) - a
+        inside = np.ones(L, dtype=bool)
+        # e needs two samples of the same experiment on each side
+        for edge in (starts[i0:i1 + 1] - a, starts[i0:i1 + 1] - a + 1,
+                     stops[i0:i1 + 1] - a - 1, stops[i0:i1 + 1] - a - 2):
+            inside[edge[(edge >= 0) & (edge < L)]] = False
+        ea[~inside] = 0.0
+        wsum = _WindowSums(L, s0, s1)
+        total, cnt = wsum(ea), wsum.count
+        valid = ea[inside]
+        mad = 1.482602218505602 * float(np.median(valid)) if valid.size else 0.0
+        low = max(mad, floor)
+        scale = np.maximum(_MEAN_ABS * total / np.maximum(cnt, 1), low)
+        # the scale of the noise, not of the steps beside it: the places that stand out (and the
+        # two samples on each side, which their pattern spans) are left out of it, twice
+        for _ in range(EXCLUDE_PASSES):
+            out = inside & (ea > CANDIDATE_THRESHOLD * scale)
+            if not out.any():
+                break
+            ex = out.copy()
+            for d in (1, 2):
+                ex[d:] |= out[:-d]
+                ex[:-d] |= out[d:]
+            ex &= inside
+            exf = ex.astype(float)
+            left = cnt - wsum(exf)
+            local = (total - wsum(ea * exf)) / np.maximum(left, 1)
+            scale = np.where(left >= MIN_SCALE_SAMPLES, np.maximum(_MEAN_ABS * local, low), scale)
         core = slice(lo - a, hi - a)
-        idx = np.flatnonzero(ea[core] > CANDIDATE_THRESHOLD * scale[core])
-        ratio = ea[core][idx] / scale[core][idx]
-        for i, q in zip(idx, ratio):
-            flagged.append((lo + int(i), float(scale[core][i]) / _E_STD, float(q)))
-        if len(flagged) > cap and len(_cluster(flagged)) > cap:
-            return _cluster(flagged), True
-    return _cluster(flagged), False
+        idx = np.flatnonzero(inside[core] & (ea[core] > CANDIDATE_THRESHOLD * scale[core]))
+        rows.append(lo + idx)
+        sig.append(scale[core][idx] / _E_STD)
+        rat.append(ea[core][idx] / scale[core][idx])
+    if not rows:
+        return np.zeros(0, dtype=np.int64), np.zeros(0), np.zeros(0)
+    return np.concatenate(rows), np.concatenate(sig), np.concatenate(rat)
 
 
-def _cluster(flagged: list[tuple[int, float, float]]) -> list[tuple[int, int, float, int]]:
-    """``(first, last, sigma, peak)`` per group of flagged rows at most 4 apart."""
-    out: list[list] = []
-    for i, s, q in flagged:
-        if out and i - out[-1][1] <= 4:
-            out[-1][1] = i
-            out[-1][2] = min(out[-1][2], s)
-            if q > out[-1][4]:
-                out[-1][3], out[-1][4] = i, q
-        else:
-            out.append([i, i, s, i, q])
-    return [tuple(c[:4]) for c in out]
+def _clusters(rows, sig, rat, starts):
+    """``(first, last, sigma, peak)`` arrays: flagged rows at most 4 apart in one experiment."""
+    if rows.size == 0:
+        z = np.zeros(0, dtype=np.int64)
+        return z, z, np.zeros(0), z
+    exp = np.searchsorted(starts, rows, side="right") - 1
+    new = np.concatenate([[True], (np.diff(rows) > 4) | (np.diff(exp) != 0)])
+    first_i = np.flatnonzero(new)
+    last_i = np.concatenate([first_i[1:], [rows.size]]) - 1
+    sigma = np.minimum.reduceat(sig, first_i)
+    # the peak: the first row of the largest ratio in each cluster
+    label = np.cumsum(new) - 1
+    best = np.maximum.reduceat(rat, first_i)
+    is_best = rat == best[label]
+    peak_i = first_i.copy()
+    cand = np.flatnonzero(is_best)
+    # first occurrence per cluster
+    _, pos = np.unique(label[cand], return_index=True)
+    peak_i[label[cand[pos]]] = cand[pos]
+    return rows[first_i], rows[last_i], sigma, rows[peak_i]
 
 
-def _fit(idx: np.ndarray, val: np.ndarray, centre: float, degree: int):
-    x = (idx - centre) / max(1.0, float(np.ptp(idx)) / 2)
-    V = np.vander(x, degree + 1)
-    coef, *_ = np.linalg.lstsq(V, val, rcond=None)
-    res = val - V @ coef
-    scale = max(1.0, float(np.ptp(idx)) / 2)
-    return coef, float(res @ res), (lambda j: np.vander((np.asarray(j, float) - centre) / scale,
-                                                       degree + 1) @ coef)
+def _orth(A: np.ndarray) -> np.ndarray:
+    """An orthonormal basis of the columns of A (m x p, full column rank expected)."""
+    q, r = np.linalg.qr(A)
+    keep = np.abs(np.diag(r)) > 1e-10 * max(1.0, float(np.max(np.abs(np.diag(r)))))
+    return q[:, keep]
 
 
-def _classify(x: np.ndarray, first: int, last: int, sigma: float,
-              peak: int | None = None) -> _Event | None:
-    """The local model that explains a flagged cluster best: nothing, an outlier, or a cut.
+class _Geometry:
+    """The local models of one window shape: every alternative as a projection of the window.
 
-    Candidates are compared by chi^2 + p log n with the local noise ``sigma``. The
-    best fault model (outlier or cut) is accepted when it beats the best smooth model
-    (one polynomial, or a position-continuous spline with a knot) by THRESHOLD^2 with the noise
-    taken as the larger of ``sigma`` and the fault model's own residual (an F-test: a
-    transient that no model here describes is not called a fault).
+    Windows of ``m`` samples whose flagged cluster spans local rows ``f0..l0`` with its peak at
+    ``p0`` share every design matrix: one polynomial of degree FIT_DEGREE (``V``), that polynomial
+    plus a kink of the velocity and a step of the acceleration at a knot (smooth alternatives),
+    plus free values at 1 to MAX_GLITCH_WIDTH samples (an outlier), or two polynomials left and
+    right of a cut (a jump). Each alternative contains ``V``, so its residual sum of squares is
+    that of ``V`` minus the squared projection of ``V``'s residual on the alternative's extra
+    directions: all windows of the shape are judged with a few matrix products.
+    """
+
+    def __init__(self, m: int, f0: int, l0: int, p0: int):
+        self.m = m
+        i = np.arange(m, dtype=float)
+        centre = (f0 + l0) / 2
+        scale = max(1.0, (m - 1) / 2)
+        xs = (i - centre) / scale
+        V = np.vander(xs, FIT_DEGREE + 1)
+        self.p0 = FIT_DEGREE + 1
+        H = V @ np.linalg.pinv(V)
+        self.H = H
+        self.P0 = np.eye(m) - H                      # residual projector of one polynomial
+        self.logn = math.log(m)
+        # smooth alternatives: kinks at knots j - 0.5
+        self.kinks = []
+        for j in range(max(3, p0 - 2), min(m - 3, p0 + 3) + 1):
+            knot = np.maximum(xs - (j - 0.5 - centre) / scale, 0.0)
+            self.kinks.append(_orth(self.P0 @ np.column_stack([knot, knot**2])))
+        # outliers at samples s0 .. s0 + w - 1
+        self.glitches = []
+        for s0 in range(max(2, p0 - 3), min(m - 3, p0 + 1) + 1):
+            for w in range(1, MAX_GLITCH_WIDTH + 1):
+                if s0 + w > m - 2:
+                    break
+                if min(s0, m - s0 - w) < GLITCH_SIDE:
+                    continue                          # an outlier needs neighbours on both sides
+                S = slice(s0, s0 + w)
+                self.glitches.append((s0, w, np.linalg.inv(np.eye(w) - H[S, S])))
+        # cuts before sample j: two polynomials; the jump and the slope jump as linear functionals
+        self.joins = []
+        side = min(FIT_MARGIN, JOIN_SIDE)
+        for j in range(max(side, p0 - 1), min(m - side, p0 + 2) + 1):
+            L = np.zeros((m, self.p0))
+            xl = (i[:j] - (j - 0.5)) / max(1.0, (j - 1) / 2)
+            L[:j] = np.vander(xl, self.p0)
+            Q = _orth(self.P0 @ L)
+            funcs = []
+            for part, (sl, sc) in (("l", (slice(0, j), max(1.0, (j - 1) / 2))),
+                                   ("r", (slice(j, m), max(1.0, (m - j - 1) / 2)))):
+                Vp = np.vander((i[sl] - (j - 0.5)) / sc, self.p0)
+                Pinv = np.linalg.pinv(Vp)
+                at = lambda p: np.vander(np.array([(p - (j - 0.5)) / sc]), self.p0) @ Pinv  # noqa: E731
+                g = np.zeros((3, m))
+                g[0, sl], g[1, sl], g[2, sl] = at(j - 0.5)[0], at(j)[0], at(j - 1)[0]
+                funcs.append(g)
+            gl, gr = funcs
+            jump = gr[0] - gl[0]
+            slope = (gr[1] - gr[2]) - (gl[1] - gl[2])
+            self.joins.append((j, Q, jump, slope))
+
+    def classify(self, X: np.ndarray, sigma: np.ndarray, want_joins: bool):
+        """Per window: kind (0 none, 1 glitch, 2 join), alternative index, fault rss, noise, gain."""
+        K = X.shape[0]
+        s2 = sigma**2
+        logn = self.logn
+        R0 = X @ self.P0                              # residual of one polynomial (P0 symmetric)
+        rss0 = np.einsum("ij,ij->i", R0, R0)
+        # the best smooth model
+        crit_s = [rss0 / s2 + self.p0 * logn]
+        rss_s = [rss0]
+        for Q in self.kinks:
+            rss = np.maximum(rss0 - np.sum((R0 @ Q) ** 2, axis=1), 0.0)
+            rss_s.append(rss)
+            crit_s.append(rss / s2 + (self.p0 + Q.shape[1]) * logn)
+        p_s = np.array([self.p0] + [self.p0 + Q.shape[1] for Q in self.kinks])
+        crit_s, rss_s = np.array(crit_s), np.array(rss_s)
+        best_s = np.argmin(crit_s, axis=0)
+        ar = np.arange(K)
+        smooth_crit, smooth_rss, smooth_p = crit_s[best_s, ar], rss_s[best_s, ar], p_s[best_s]
+        # the best fault model: outliers first, then cuts (the first of equal criteria wins)
+        crit_f, rss_f, p_f = [], [], []
+        for s0, w, M in self.glitches:
+            r = R0[:, s0:s0 + w]
+            d = r @ M.T
+            rss = np.maximum(rss0 - np.einsum("ij,ij->i", r, d), 0.0)
+            rss_f.append(rss)
+            crit_f.append(rss / s2 + (self.p0 + w) * logn)
+            p_f.append(self.p0 + w)
+        for j, Q, _, _ in self.joins:
+            rss = np.maximum(rss0 - np.sum((R0 @ Q) ** 2, axis=1), 0.0)
+            rss_f.append(rss)
+            crit_f.append(rss / s2 + 2 * self.p0 * logn)
+            p_f.append(2 * self.p0)
+        G, J = len(self.glitches), len(self.joins)
+        if not crit_f:
+            return np.zeros(K, dtype=int), np.zeros(K, dtype=int), None, R0
+        crit_f, rss_f, p_f = np.array(crit_f), np.array(rss_f), np.array(p_f)
+        best_f = np.argmin(crit_f, axis=0)
+        fcrit, frss, fp = crit_f[best_f, ar], rss_f[best_f, ar], p_f[best_f]
+        sig = np.maximum(sigma, np.sqrt(frss / np.maximum(1, self.m - fp)))
+        gain = (smooth_rss - frss) / sig**2 - (fp - smooth_p) * logn
+        ok = (fcrit < smooth_crit) & (gain >= THRESHOLD**2)
+        kind = np.where(ok, np.where(best_f < G, 1, 2), 0)
+        if not want_joins:
+            kind[kind == 2] = 0
+        return kind, best_f, sig, R0
+
+
+def _judge(x, first, last, sigma, peak, starts, stops, want_joins=True) -> list[_Event]:
+    """The events of the flagged clusters, window shape by window shape."""
+    n = x.size
+    exp = np.searchsorted(starts, first, side="right") - 1
+    a = np.maximum(starts[exp], first - 2 - FIT_MARGIN)
+    b = np.minimum(stops[exp], last + 3 + FIT_MARGIN)
+    # a window ends before the places flagged beside it (the steps of a force that steps often)
+    same = np.diff(exp) == 0
+    a[1:] = np.where(same, np.maximum(a[1:], last[:-1] + 2), a[1:])
+    b[:-1] = np.where(same, np.minimum(b[:-1], first[1:] - 1), b[:-1])
+    m = b - a
+    keep = (m >= MIN_WINDOW) & (a <= first - 2) & (b >= last + 3)
+    a, b, m, first, last, sigma, peak, exp = (v[keep] for v in (a, b, m, first, last, sigma, peak, exp))
+    key = np.stack([m, first - a, last - a, peak - a], axis=1)
+    events: list[_Event] = []
+    if key.shape[0] == 0:
+        return events
+    uniq, inverse = np.unique(key, axis=0, return_inverse=True)
+    inverse = inverse.reshape(-1)
+    order = np.argsort(inverse, kind="stable")
+    splits = np.flatnonzero(np.diff(inverse[order])) + 1
+    for g, members in zip(uniq, np.split(order, splits)):
+        geo = _Geometry(*(int(v) for v in g))
+        mm = int(g[0])
+        for c0 in range(0, members.size, 1 << 15):        # bounded memory per batch
+            sel = members[c0:c0 + (1 << 15)]
+            idx = a[sel][:, None] + np.arange(mm)[None, :]
+            X = np.asarray(x[idx.reshape(-1)], dtype=float).reshape(idx.shape)
+            kind, best, sig, R0 = geo.classify(X, sigma[sel], want_joins)
+            G, J = len(geo.glitches), len(geo.joins)
+            for i in np.flatnonzero(kind):
+                row0 = int(a[sel][i])
+                val = X[i]
+                if kind[i] == 1:
+                    s0, w, M = geo.glitches[best[i]]
+                    d = M @ R0[i, s0:s0 + w]              # y_S minus the neighbours' prediction
+                    fill = val[s0:s0 + w] - d
+                    dev = d.copy()
+                    s = float(sig[i])
+                    # samples at the ends of the glitch that the polynomial explains are not part of it
+                    tol = 5 * s
+                    while w > 1 and abs(dev[0]) < tol:
+                        s0, w, fill, dev = s0 + 1, w - 1, fill[1:], dev[1:]
+                    while w > 1 and abs(dev[-1]) < tol:
+                        w, fill, dev = w - 1, fill[:-1], dev[:-1]
+                    if np.max(np.abs(dev)) < THRESHOLD / 2 * s:
+                        continue
+                    k = int(np.argmax(np.abs(dev)))
+                    events.append(_Event("glitch", row0 + s0, w, float(dev[k]), 0.0, s, fill))
+                else:
+                    j, _, jf, sf = geo.joins[best[i] - G]
+                    s = float(sig[i])
+                    jump, slope_jump = float(jf @ val), float(sf @ val)
+                    # a jump no larger than the change of the velocity from sample to sample
+                    # cannot be told from a sharp change of the force at this sample rate
+                    motion = max(float(np.max(np.abs(np.diff(val[:j], 2)))),
+                                 float(np.max(np.abs(np.diff(val[j:], 2)))))
+                    if abs(jump) < max(THRESHOLD / 2 * s, JUMP_MOTION_FACTOR * motion):
+                        continue
+                    after = val[j:min(mm, j + FIT_MARGIN + 1)]
+                    at_rest = float(np.ptp(after)) <= 8 * s
+                    events.append(_Event("join", row0 + j, 0, jump, slope_jump, s, None, at_rest))
+    events.sort(key=lambda ev: ev.start)
+    return events
+
+
+def find_glitches_and_joins(x: np.ndarray, bounds=None, *, joins: bool = True,
+                            q: float | None | bool = False) -> list[_Event]:
+    """Outliers and cuts in one column (rows of ``x``), experiment by experiment.
+
+    ``bounds`` are the record's ``experiment_bounds()`` (None: one experiment). The cost is O(N)
+    and vectorised: the candidates are found block-wise over every experiment at once, and the
+    flagged places are judged in batches of equal window shape (:class:`_Geometry`), so neither
+    the number of experiments nor the number of legitimate steps (a snap feedforward's force
+    steps at every snap switch) adds Python-level work per place. ``joins=False`` skips the
+    details of cuts (a force may step; only its outliers are faults). ``q``: the column's
+    quantisation step if known (None: not quantised; default: found here).
     """
     n = x.size
-    a = max(0, first - 2 - FIT_MARGIN)
-    b = min(n, last + 3 + FIT_MARGIN)
-    idx = np.arange(a, b)
-    val = np.asarray(x[a:b], dtype=float)
-    m = idx.size
-    if m < 2 * FIT_MARGIN:
-        return None
-    centre = (first + last) / 2
-    s2 = sigma**2
-    logn = math.log(m)
-    p0 = FIT_DEGREE + 1
-    _, rss0, _ = _fit(idx, val, centre, FIT_DEGREE)
-    smooth = (rss0 / s2 + p0 * logn, rss0, p0)
-    # the alternatives without a fault: a sharp change of the force (a kink of the velocity,
-    # a step of the acceleration) at a knot, the position staying continuous
-    scale = max(1.0, float(np.ptp(idx)) / 2)
-    xs = (idx - centre) / scale
-    V = np.vander(xs, p0)
-    peak = (first + last) // 2 if peak is None else peak
-    for j in range(max(a + 3, peak - 2), min(b - 3, peak + 3) + 1):
-        knot = np.maximum(xs - (j - 0.5 - centre) / scale, 0.0)
-        D = np.column_stack([V, knot, knot**2])
-        coef, *_ = np.linalg.lstsq(D, val, rcond=None)
-        res = val - D @ coef
-        rss = float(res @ res)
-        crit = rss / s2 + (p0 + 2) * logn
-        if crit < smooth[0]:
-            smooth = (crit, rss, p0 + 2)
-    fault = None   # (crit, rss, p, kind, info)
-    # outliers: the polynomial fitted without rows S, from the full fit's hat matrix
-    H = V @ np.linalg.pinv(V)
-    res = val - H @ val
-    rss_full = float(res @ res)
-    lo_s, hi_s = max(a + 2, peak - 3) - a, min(b - 3, peak + 1) - a
-    for s0 in range(lo_s, hi_s + 1):
-        for w in range(1, MAX_GLITCH_WIDTH + 1):
-            if s0 + w > m - 2:
-                break
-            S = slice(s0, s0 + w)
-            d = np.linalg.solve(np.eye(w) - H[S, S], res[S])   # y_S minus the prediction
-            rss = rss_full - float(res[S] @ d)
-            crit = rss / s2 + (p0 + w) * logn
-            if fault is None or crit < fault[0]:
-                fault = (crit, rss, p0 + w, "glitch", (a + s0, w, val[S] - d))
-    for j in range(max(a + FIT_MARGIN, peak - 1), min(b - FIT_MARGIN, peak + 2) + 1):
-        left, right = idx < j, idx >= j
-        _, rl, fl = _fit(idx[left], val[left], j - 0.5, FIT_DEGREE)
-        _, rr, fr = _fit(idx[right], val[right], j - 0.5, FIT_DEGREE)
-        crit = (rl + rr) / s2 + 2 * p0 * logn
-        if fault is None or crit < fault[0]:
-            fault = (crit, rl + rr, 2 * p0, "join", (j, fl, fr))
-    if fault is None or fault[0] >= smooth[0]:
-        return None
-    _, rss_f, p_f, kind, info = fault
-    sig = max(sigma, math.sqrt(rss_f / max(1, m - p_f)))
-    gain = (smooth[1] - rss_f) / sig**2 - (p_f - smooth[2]) * logn
-    if gain < THRESHOLD**2:
-        return None
-    if kind == "glitch":
-        s0, w, fill = info
-        dev = np.asarray(x[s0:s0 + w], dtype=float) - fill
-        # samples at the ends of the glitch that the polynomial explains are not part of it
-        tol = 5 * sig
-        while w > 1 and abs(dev[0]) < tol:
-            s0, w, fill, dev = s0 + 1, w - 1, fill[1:], dev[1:]
-        while w > 1 and abs(dev[-1]) < tol:
-            w, fill, dev = w - 1, fill[:-1], dev[:-1]
-        if np.max(np.abs(dev)) < THRESHOLD / 2 * sig:
-            return None
-        k = int(np.argmax(np.abs(dev)))
-        return _Event("glitch", s0, w, float(dev[k]), 0.0, sig, fill)
-    j, fl, fr = info
-    jump = float(fr([j - 0.5])[0] - fl([j - 0.5])[0])
-    slope_jump = float((fr([j]) - fr([j - 1]))[0] - (fl([j]) - fl([j - 1]))[0])
-    # a jump no larger than the change of the velocity from sample to sample cannot be told
-    # from a sharp change of the force at this sample rate
-    cut = j - a
-    motion = max(float(np.max(np.abs(np.diff(val[:cut], 2)))), float(np.max(np.abs(np.diff(val[cut:], 2)))))
-    if abs(jump) < max(THRESHOLD / 2 * sig, JUMP_MOTION_FACTOR * motion):
-        return None
-    after = np.asarray(x[j:min(n, j + FIT_MARGIN + 1)], dtype=float)
-    at_rest = float(np.ptp(after)) <= 8 * sig
-    return _Event("join", j, 0, jump, slope_jump, sig, None, at_rest)
-
-
-def find_glitches_and_joins(x: np.ndarray, *, cap: int | None = None) -> tuple[list[_Event], bool]:
-    """Outliers and cuts in one column (local rows); True when more than ``cap`` rows were flagged."""
-    n = x.size
-    floor = REL_FLOOR * _range(x) if n else 0.0
-    q = quantisation_step(x) if n else None
+    if n == 0:
+        return []
+    floor = REL_FLOOR * _range(x)
+    if q is False:
+        q = _quantum(x)
     if q is not None:
         floor = max(floor, q)  # a quantised signal's rounding is not an outlier
-    cap = cap if cap is not None else max(MAX_CLUSTERS, n // 100)
-    clusters, capped = _candidate_clusters(x, floor, cap)
-    events = []
-    for first, last, sigma, peak in clusters:
-        ev = _classify(x, first, last, max(sigma, floor), peak)
-        if ev is not None and (abs(ev.size) > floor or ev.kind == "join"):
-            events.append(ev)
-    return events, capped
+    starts, stops = _bounds_of(n, bounds)
+    rows, sig, rat = _candidates(x, floor, starts, stops)
+    first, last, sigma, peak = _clusters(rows, sig, rat, starts)
+    events = _judge(x, first, last, np.maximum(sigma, floor), peak, starts, stops, joins)
+    return [ev for ev in events if abs(ev.size) > floor or ev.kind == "join"]
 
 
 # ----------------------------------------------------------------- checks
@@ -433,13 +617,13 @@ def _constant(record: Record, purpose: str, findings: list[Finding]) -> None:
                                     f"{src}column '{name}' is constant ({float(col[0]):.6g})"))
 
 
-def _quantisation(record: Record, findings: list[Finding]) -> None:
+def _quantisation(record: Record, findings: list[Finding], steps: dict) -> None:
     src = _src(record)
     for name, unit in (("u", "N"), ("y", "m")):
         col = getattr(record, name)
         if col is None:
             continue
-        q = quantisation_step(col)
+        q = steps[name]
         if q is None:
             continue
         span = _range(col)
@@ -523,7 +707,8 @@ def screen(record: Record, *, purpose: str = "identify") -> tuple[Record, FaultR
     if purpose == "reference" or record.u is None or record.y is None:
         return record, FaultReport(record.source, record.n, tuple(findings))
     src = _src(record)
-    _quantisation(record, findings)
+    steps = {name: _quantum(getattr(record, name)) for name in ("u", "y")}
+    _quantisation(record, findings, steps)
 
     n = record.n
     declared = record.experiment is not None
@@ -532,39 +717,33 @@ def screen(record: Record, *, purpose: str = "identify") -> tuple[Record, FaultR
     repaired: dict[str, np.ndarray] = {}
     glitches: dict[str, list[tuple[int, int, float]]] = {"y": [], "u": []}
     cuts: list[tuple[int, float, float]] = []   # (file row, jump, slope jump per sample)
-    for label, start, stop in record.experiment_bounds():
-        for name, col in columns.items():
-            events, capped = find_glitches_and_joins(col[start:stop])
-            if capped:
-                raise DataError(
-                    f"{src}column '{name}' is not smooth from sample to sample: more than "
-                    f"{max(MAX_CLUSTERS, (stop - start) // 100)} places from row "
-                    f"{record.first_row + start} on stand out "
-                    f"as outliers or jumps; the record is too noisy or broken to screen"
-                )
-            for ev in events:
-                row = start + ev.start
-                if ev.kind == "glitch":
-                    glitches[name].append((row, ev.width, ev.size))
-                    if len(glitches[name]) <= limit:
-                        if name not in repaired:
-                            repaired[name] = np.array(col, dtype=float)
-                        repaired[name][row:row + ev.width] = ev.fill
-                elif name == "y":
-                    where = f"row {record.first_row + row}"
-                    what = f"jumps by {ev.size:.3g} m"
-                    if declared:
-                        raise DataError(
-                            f"{src}column 'y' {what} at {where}, inside experiment {label}: an "
-                            f"encoder fault, or a boundary missing from the '{EXPERIMENT}' column"
-                        )
-                    if not ev.at_rest_after:
-                        raise DataError(
-                            f"{src}column 'y' {what} at {where} while the axis moves: lost encoder "
-                            f"counts or a cut in the record (a join of experiments would start at "
-                            f"rest); cannot split there"
-                        )
-                    cuts.append((row, ev.size, ev.slope_jump))
+    bounds = record.experiment_bounds()
+    starts = np.array([s for _, s, _ in bounds])
+    for name, col in columns.items():
+        for ev in find_glitches_and_joins(col, bounds, joins=(name == "y"), q=steps[name]):
+            row = ev.start
+            if ev.kind == "glitch":
+                glitches[name].append((row, ev.width, ev.size))
+                if len(glitches[name]) <= limit:
+                    if name not in repaired:
+                        repaired[name] = np.array(col, dtype=float)
+                    repaired[name][row:row + ev.width] = ev.fill
+            elif name == "y":
+                label = bounds[int(np.searchsorted(starts, row, side="right")) - 1][0]
+                where = f"row {record.first_row + row}"
+                what = f"jumps by {ev.size:.3g} m"
+                if declared:
+                    raise DataError(
+                        f"{src}column 'y' {what} at {where}, inside experiment {label}: an "
+                        f"encoder fault, or a boundary missing from the '{EXPERIMENT}' column"
+                    )
+                if not ev.at_rest_after:
+                    raise DataError(
+                        f"{src}column 'y' {what} at {where} while the axis moves: lost encoder "
+                        f"counts or a cut in the record (a join of experiments would start at "
+                        f"rest); cannot split there"
+                    )
+                cuts.append((row, ev.size, ev.slope_jump))
     for name in ("y", "u"):
         found = glitches[name]
         if not found:

@@ -14,6 +14,7 @@ before it is differentiated).
 """
 from __future__ import annotations
 
+from functools import lru_cache
 from math import comb
 
 import numpy as np
@@ -78,8 +79,17 @@ def lowpass(t, x, cutoff: float | None, order: int = 4) -> np.ndarray:
     # scipy.signal takes about 1 s to import: only the commands that filter pay for it
     from scipy import signal
 
-    sos = signal.butter(order, cutoff, fs=fs, output="sos")
-    return signal.sosfiltfilt(sos, x)
+    return signal.sosfiltfilt(_butter(int(order), float(cutoff) / fs), x)
+
+
+@lru_cache(maxsize=64)
+def _butter(order: int, fraction: float) -> np.ndarray:
+    """Second-order sections of the Butterworth low-pass at ``fraction`` of the sample rate (cached:
+    a record of many experiments filters each with the same design; designing costs 2 ms)."""
+    from scipy import signal
+
+    sos = signal.butter(order, fraction, fs=1.0, output="sos")
+    return sos
 
 
 def derivative(t, x, order: int = 1) -> np.ndarray:

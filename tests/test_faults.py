@@ -438,3 +438,55 @@ def test_measured_emps_records_raise_no_false_alarm(emps_records):
         assert abs(fixed.y[5000] - rec.y[5000]) < 3e-7
     q = screen(est)[1].of("quantisation")
     assert [f.column for f in q] == ["y"] and q[0].size == pytest.approx(5e-8, rel=1e-6)
+
+
+# ------------------------------------------------------------------ many legitimate steps of u
+
+
+def stepping_force_record(n=600_000, every=40, sigma_u=1e-4, seed=5):
+    """A record whose force steps every ``every`` samples (a snap feedforward's switches: 2.5 per
+    100 samples, 15,000 steps in all) while y stays smooth: more steps than the former screen's cap
+    of max(10000, N / 100) flagged places."""
+    rng = np.random.default_rng(seed)
+    Ts = 1e-3
+    t = Ts * np.arange(n)
+    y = 0.5 + 0.2 * np.sin(2 * np.pi * 0.05 * t) + 1e-7 * rng.standard_normal(n)
+    levels = 0.2 * rng.standard_normal(n // every + 1)
+    u = np.cos(2 * np.pi * 0.3 * t) + np.repeat(levels, every)[:n] + sigma_u * rng.standard_normal(n)
+    return Record(t=t, r=y.copy(), rho=y.copy(), u=u, y=y, source="steps.npz")
+
+
+def test_force_that_steps_at_every_snap_switch_is_screened_clean_and_a_glitch_is_still_found():
+    rec = stepping_force_record()
+    steps = int(np.sum(np.abs(np.diff(rec.u)) > 0.01))
+    assert steps > max(10_000, rec.n // 100)            # what the former screen refused
+    out, report = screen(rec)
+    assert out is rec and [f.fault for f in report.findings] == []
+    # a glitch between two steps, and one a few samples after a step, are still outliers
+    u = rec.u.copy()
+    u[300_020] += 0.05                                  # mid-level: 500 force noise levels
+    u[400_012] -= 0.05                                  # 12 samples after the step at 400_000
+    fixed, report = screen(rec.replace(u=u))
+    g = only(report, "glitch")
+    assert (g.column, g.rows) == ("u", (300_020, 400_012))
+    assert np.max(np.abs(fixed.u - rec.u)) < 20 * 1e-4  # repaired to within the noise
+    np.testing.assert_array_equal(fixed.y, rec.y)
+
+
+def test_screen_of_many_experiments_equals_the_screen_of_each():
+    """Experiments declared in one file are screened at once, as each would be on its own."""
+    rec = stepping_force_record(n=30_000, every=97)
+    cut = [0, 9_000, 9_500, 21_000, 30_000]              # one short experiment among them
+    exp = np.repeat(np.arange(4), np.diff(cut))
+    y = rec.y.copy()
+    u = rec.u.copy()
+    y[9_200] += 5e-6                                     # a glitch in the short experiment
+    u[21_003] += 0.03                                    # one just after an experiment's start
+    big = rec.replace(y=y, u=u, experiment=exp)
+    _, report = screen(big)
+    rows = {(f.column, r) for f in report.of("glitch") for r in f.rows}
+    each = set()
+    for a, b in zip(cut[:-1], cut[1:]):
+        sub = Record(t=big.t[a:b] - big.t[a], r=big.r[a:b], rho=big.rho[a:b], u=u[a:b], y=y[a:b])
+        each |= {(f.column, a + r) for f in screen(sub)[1].of("glitch") for r in f.rows}
+    assert rows == each == {("y", 9_200), ("u", 21_003)}
