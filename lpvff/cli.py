@@ -119,6 +119,9 @@ def build_parser() -> argparse.ArgumentParser:
                    "quantised reference; default: none)")
     p.add_argument("--variant", choices=("dynamic", "static", "lti"), default="dynamic",
                    help="dynamic LPV (default, exact chain rule), static LPV, or LTI (rho frozen mid-range)")
+    p.add_argument("--extrapolate", action="store_true",
+                   help="write the feedforward for a reference that leaves the model's rho range by more than "
+                   "5 %% of it (refused without this flag), with a warning: theta there is the prior's extrapolation")
     p.set_defaults(func=cmd_feedforward)
 
     p = sub.add_parser(
@@ -460,6 +463,21 @@ def _table_csv(columns, rows) -> str:
     return buf.getvalue()
 
 
+def _beyond_range(model, rho) -> str:
+    """How far ``rho`` leaves the model's range: in rho units and as % of the range, per dimension."""
+    rho = np.asarray(rho, dtype=float).reshape(rho.shape[0], -1)
+    ranges = [model.rho_range] if model.dim == 1 else list(model.rho_range)
+    parts = []
+    for k, (lo, hi) in enumerate(ranges):
+        lo, hi = float(lo), float(hi)
+        below, above = lo - float(rho[:, k].min()), float(rho[:, k].max()) - hi
+        name = "rho" if model.dim == 1 else f"rho_{k + 1}"
+        for side, d in (("below", below), ("above", above)):
+            if d > 0:
+                parts.append(f"{name} up to {d:.4g} {side} it ({100 * d / (hi - lo):.3g} % of the range)")
+    return "; ".join(parts) if parts else "at the edge of the range"
+
+
 def cmd_feedforward(args) -> int:
     outputs = _Outputs(inputs=[args.model, args.reference])
     out_path = outputs.declare("--output", args.output)
@@ -470,9 +488,10 @@ def cmd_feedforward(args) -> int:
         raise DataError(f"{args.reference}: the reference has {1 if rho.ndim == 1 else rho.shape[1]} scheduling "
                         f"variable(s), the model {model.dim}")
     outside = model.outside_range(rho)
-    if outside and not model.within_range(rho, RANGE_REFUSE):
+    far = bool(outside) and not model.within_range(rho, RANGE_REFUSE)
+    if far and not args.extrapolate:
         raise DataError(f"{args.reference}: {outside}: more than {100 * RANGE_REFUSE:g} % beyond it, where "
-                        "theta is the prior's extrapolation; refused")
+                        "theta is the prior's extrapolation; refused (--extrapolate writes it anyway)")
     r, rho_f = ref_rec.r, rho
     if args.cutoff is not None:
         if not 0 < args.cutoff < 0.5 / ref_rec.Ts:
@@ -490,7 +509,9 @@ def cmd_feedforward(args) -> int:
     finally:
         outputs.discard()
     if outside:
-        _warn("lpvff feedforward", f"{args.reference}: {outside}")
+        beyond = _beyond_range(model, rho)
+        _warn("lpvff feedforward", f"{args.reference}: {outside}: {beyond}; theta there is the prior's "
+              f"extrapolation{' (--extrapolate)' if far else ''}")
     u = forces["u_ff"]
     print(f"feedforward ({args.variant}) of {args.model} for {args.reference}: {ref.t.size} samples, "
           f"u_ff from {u.min():.4g} to {u.max():.4g}, rms {np.sqrt(np.mean(u**2)):.4g}")

@@ -513,3 +513,45 @@ def test_diagnose_model_with_plot_is_refused_in_one_line(data_file, tmp_path, ca
     assert main(["diagnose", str(data_file), "--model", str(spec), "--plot", str(tmp_path / "d.png")]) == 2
     assert "--plot" in one_error_line(capsys.readouterr().err, "diagnose")
     assert not (tmp_path / "d.png").exists()
+
+
+# ---------------------------------------------------------------- feedforward outside the range
+
+
+def _snap_model_file(tmp_path):
+    from lpvff.basis import HilbertBasis
+    from lpvff.functions import BasisExpansion, constant
+    from lpvff.model import FeedforwardModel, ModelSpec
+
+    model = FeedforwardModel(ModelSpec.paper(), {
+        "velocity": constant(0.1), "acceleration": constant(1.5),
+        "snap": BasisExpansion(HilbertBasis(0.5, 0.6, 12), 1e-5 * np.linspace(1, 2, 12))}, (0.2, 0.8))
+    path = tmp_path / "m.json"
+    path.write_text(json.dumps({"model": model.to_dict()}))
+    return path, model
+
+
+def test_feedforward_outside_the_range_is_refused_unless_extrapolate(tmp_path, capsys):
+    """A reference 12 % of the range beyond it: refused in one line; with --extrapolate written, with
+    a warning that says how far (in rho and in % of the range) and that theta is the prior's there."""
+    from lpvff.model import Reference
+
+    path, model = _snap_model_file(tmp_path)
+    t = np.arange(2000) * 1e-3
+    r = 0.5 + 0.372 * np.sin(np.pi * t / t[-1]) ** 2          # up to 0.872: 0.072 = 12 % beyond 0.8
+    ref = tmp_path / "ref.csv"
+    save_record(ref, {"t": t, "r": r, "rho": r})
+    out = tmp_path / "ff.csv"
+    assert main(["feedforward", str(path), str(ref), "--output", str(out)]) == 2
+    line = one_error_line(capsys.readouterr().err, "feedforward")
+    assert "more than 5 % beyond it" in line and "--extrapolate" in line
+    assert not out.exists()
+    assert main(["feedforward", str(path), str(ref), "--output", str(out), "--extrapolate"]) == 0
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("lpvff feedforward: warning: "), err
+    assert "rho up to 0.072 above it (12 % of the range)" in err[0]
+    assert "prior's extrapolation" in err[0]
+    # what is written is the model's force there (the same exact chain rule as inside the range)
+    table = np.loadtxt(out, delimiter=",", skiprows=1)
+    expected = model.force(Reference.from_samples(t, r, r))["u_ff"]
+    np.testing.assert_allclose(table[:, 1], expected, rtol=1e-12, atol=1e-12)
