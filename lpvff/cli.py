@@ -26,7 +26,8 @@ from collections.abc import Callable, Mapping, Sequence
 import numpy as np
 
 from lpvff import __version__
-from lpvff.dataio import Record, check_output_path, check_rho_spread, load_record, load_reference
+from lpvff.dataio import (Record, check_json_depth, check_output_path, check_rho_spread, load_record,
+                          load_reference)
 from lpvff.errors import DataError, LpvffError
 from lpvff.faults import screen
 from lpvff.identification import WEAK_EXCITATION, identify_record
@@ -380,6 +381,8 @@ def cmd_identify(args) -> int:
     plot_path = outputs.declare("--plot", args.plot)
     if plot_path and not plot_path.lower().endswith(".png"):
         raise DataError(f"--plot {plot_path}: the figure is written as PNG; give a .png file name")
+    if args.model:
+        check_json_depth(args.model, "model spec")
     spec = ModelSpec.load(args.model) if args.model else ModelSpec.paper()
     progress = Progress(quiet=args.quiet)
     with progress.stage(f"reading {args.data}"):
@@ -481,6 +484,7 @@ def _beyond_range(model, rho) -> str:
 def cmd_feedforward(args) -> int:
     outputs = _Outputs(inputs=[args.model, args.reference])
     out_path = outputs.declare("--output", args.output)
+    check_json_depth(args.model)
     model = load_model(args.model)
     ref_rec, _ = screen(load_reference(args.reference), purpose="reference")
     rho = np.asarray(ref_rec.rho, dtype=float)
@@ -524,6 +528,7 @@ def cmd_feedforward(args) -> int:
 def cmd_export(args) -> int:
     outputs = _Outputs(inputs=[args.model])
     out_path = outputs.declare("--output", args.output)
+    check_json_depth(args.model)
     model = load_model(args.model)
     cols, rows, err = model.export_table(args.points)
     text = _table_csv(cols, rows)
@@ -576,6 +581,8 @@ def cmd_diagnose(args) -> int:
 
     if args.model and plot_path:
         raise DataError("--plot draws the diagnosis of the paper's model; with --model use identify --plot on the result")
+    if args.model:
+        check_json_depth(args.model, "model spec")
     spec = ModelSpec.load(args.model) if args.model else None
     progress = Progress(quiet=args.quiet)
     with progress.stage(f"diagnosing ({record.n} samples)"):
@@ -655,6 +662,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         message = _one_line(exc)
     except MemoryError:
         message = "out of memory (for a long record use --solver scalable)"
+    except RecursionError:
+        message = "an input is nested too deeply to read (RecursionError); a model file is a few levels deep"
     except OSError as exc:
         reason = exc.strerror or _one_line(exc)
         message = f"{exc.filename}: {reason}" if getattr(exc, "filename", None) else reason

@@ -52,6 +52,8 @@ __all__ = [
     "check_output_path",
     "atomic_write",
     "quantisation_step",
+    "check_json_depth",
+    "MAX_JSON_DEPTH",
     "COLUMNS",
     "REFERENCE_COLUMNS",
     "EXPERIMENT",
@@ -82,7 +84,12 @@ MIN_EXPERIMENT_SAMPLES = 10
 #: read into memory as a whole).
 BLOCK = 1 << 20
 
+#: Deepest nesting of a JSON input (model spec or model file) that is read; a model file is a
+#: few levels deep, and Python's JSON reader and the code that walks the result recurse per level.
+MAX_JSON_DEPTH = 64
+
 _SUPPORTED = (".csv", ".npz")
+_JSON_STRING = re.compile(r'"(?:\\.|[^"\\])*"')
 _RHO_K = re.compile(r"rho_(\d+)")
 
 
@@ -866,6 +873,25 @@ def check_rho_spread(record: Record, what: str = "identify") -> None:
 # --------------------------------------------------------------------------
 # writing
 # --------------------------------------------------------------------------
+
+
+def check_json_depth(path, what: str = "model file", limit: int = MAX_JSON_DEPTH) -> None:
+    """Refuse, in one line, a JSON file nested more than ``limit`` levels deep (before it is parsed:
+    the parser and the code that walks its result would recurse once per level)."""
+    spath = os.fspath(path)
+    try:
+        with open(spath, "rb") as f:
+            raw = f.read()
+    except OSError:
+        return                          # the reader names a missing or unreadable file itself
+    text = _JSON_STRING.sub('""', raw.decode("utf-8", errors="replace"))
+    b = np.frombuffer(text.encode("utf-8", errors="replace"), dtype=np.uint8)
+    step = (np.isin(b, (ord("["), ord("{"))).astype(np.int64)
+            - np.isin(b, (ord("]"), ord("}"))).astype(np.int64))
+    depth = int(np.max(np.cumsum(step))) if step.size else 0
+    if depth > limit:
+        raise DataError(f"{spath}: the {what} is nested {depth} levels deep (more than {limit}); "
+                        f"not a {what} (a model file is a few levels deep)")
 
 
 def check_output_path(path, what: str = "output") -> str:

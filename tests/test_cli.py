@@ -555,3 +555,29 @@ def test_feedforward_outside_the_range_is_refused_unless_extrapolate(tmp_path, c
     table = np.loadtxt(out, delimiter=",", skiprows=1)
     expected = model.force(Reference.from_samples(t, r, r))["u_ff"]
     np.testing.assert_allclose(table[:, 1], expected, rtol=1e-12, atol=1e-12)
+
+
+@pytest.mark.parametrize("command", ["feedforward", "export", "identify", "diagnose"])
+def test_a_model_file_nested_1000_levels_deep_is_one_line(tmp_path, data_file, capsys, command):
+    deep = tmp_path / "deep.json"
+    deep.write_text('{"terms": ' + "[" * 1000 + "]" * 1000 + ', "note": "[[[ in a string ]]"}')
+    ref = tmp_path / "ref.csv"
+    save_record(ref, {k: v for k, v in make_columns().items() if k in ("t", "r", "rho")})
+    argv = {"feedforward": ["feedforward", str(deep), str(ref), "--output", str(tmp_path / "o.csv")],
+            "export": ["export", str(deep), "--output", str(tmp_path / "o.csv")],
+            "identify": ["identify", str(data_file), "--model", str(deep)],
+            "diagnose": ["diagnose", str(data_file), "--model", str(deep)]}[command]
+    assert main(argv) == 2
+    line = one_error_line(capsys.readouterr().err, command)
+    assert "nested 1001 levels deep (more than 64)" in line and "deep.json" in line
+
+
+def test_json_depth_ignores_brackets_in_strings(tmp_path):
+    from lpvff.dataio import check_json_depth
+
+    path = tmp_path / "s.json"
+    path.write_text(json.dumps({"a": "[" * 500 + '\\"{' * 100, "b": [[1]]}))
+    check_json_depth(path)                     # depth 3: the brackets are inside a string
+    path.write_text(json.dumps({"a": "x"}) [:-1] + ', "b": ' + "[" * 65 + "]" * 65 + "}")
+    with pytest.raises(LpvffError, match="nested 66 levels"):
+        check_json_depth(path)
