@@ -75,7 +75,8 @@ from lpvff.errors import DataError
 __all__ = ["Finding", "FaultReport", "screen", "find_glitches_and_joins", "FAULTS", "ACTIONS",
            "PURPOSES", "SLOW_TS", "THRESHOLD"]
 
-FAULTS = ("time_unit", "constant", "glitch", "join", "quantisation", "drift")
+FAULTS = ("time_unit", "constant", "units", "start_in_motion", "freeze", "glitch", "join", "quantisation",
+          "drift")
 ACTIONS = ("repaired", "split", "warned", "noted")
 PURPOSES = ("identify", "diagnose", "reference")
 
@@ -121,6 +122,22 @@ EXCLUDE_PASSES = 2
 MIN_SCALE_SAMPLES = 32
 #: A column's quantisation step is judged on its first this many values (a sort of them).
 QUANTUM_SAMPLES = 1 << 16
+#: r and y whose ranges differ by more than this factor are refused as different units.
+UNITS_FACTOR = 10.0
+#: An experiment whose reference moves faster than this fraction of its peak speed at its first
+#: sample starts in motion (warned: w = iint u assumes rest at the start). A slower start is left
+#: alone: EMPS's records start at 11 % of their peak speed (where the benchmark's log was cut), a
+#: missing momentum that the increments noise model absorbs.
+MOTION_START = 0.25
+#: y exactly constant for at least this many samples while the reference moves by more than
+#: FREEZE_MOTION resolutions (the encoder's step, or 5 noise levels), and then jumping by more than
+#: that (the encoder catching up), is an encoder freeze.
+FREEZE_MIN = 10
+FREEZE_MOTION = 5.0
+#: Freezes up to this many samples are repaired (a polynomial through FREEZE_FIT samples on each
+#: side); a longer one is refused, named.
+MAX_FREEZE = 200
+FREEZE_FIT = 20
 #: Fewest resting samples at an experiment's start or end for the drift check.
 MIN_REST = 20
 #: A drift is reported when the line through the rest moves by more than this many
@@ -644,6 +661,107 @@ def _quantisation(record: Record, findings: list[Finding], steps: dict) -> None:
                 f"rounding noise {rms:.2g} m rms)", q))
 
 
+def _check_units(record: Record) -> None:
+    """Refuse r and y on different scales (y in mm with r in m, ...), naming the factor."""
+    span_r, span_y = _range(record.r), _range(record.y)
+    if span_r <= 0 or span_y <= 0:
+        return
+    ratio = span_y / span_r
+    if 1 / UNITS_FACTOR <= ratio <= UNITS_FACTOR:
+        return
+    exponent = round(math.log10(ratio) / 3) * 3
+    hint = {3: "y in mm with r in m?", 6: "y in um with r in m?", -3: "r in mm with y in m?",
+            -6: "r in um with y in m?"}.get(exponent, "r and y in different units?")
+    raise DataError(f"{_src(record)}columns 'r' and 'y' are on different scales: y spans {span_y:.4g}, "
+                    f"r {span_r:.4g} ({ratio:.3g} times as much); {hint} (write both in m)")
+
+
+def _start_in_motion(record: Record, findings: list[Finding]) -> None:
+    """Warn about experiments whose reference already moves at their first sample."""
+    r = record.r
+    n = record.n
+    if n < 3:
+        return
+    peak = max(float(np.max(np.abs(np.diff(np.asarray(r[a:min(n, a + BLOCK + 1)])))))
+               for a in range(0, n - 1, BLOCK))
+    if peak <= 0:
+        return
+    bounds = record.experiment_bounds()
+    st = np.array([s for _, s, e in bounds if e - s >= 3])
+    labels = [lab for lab, s, e in bounds if e - s >= 3]
+    v0 = np.abs(np.asarray(r[st + 1]) - np.asarray(r[st]))
+    bad = np.flatnonzero(v0 > MOTION_START * peak)
+    if bad.size == 0:
+        return
+    k = int(bad[np.argmax(v0[bad])])
+    rows = tuple(record.first_row + int(st[i]) for i in bad)
+    which = "the record" if labels[k] is None else f"experiment {labels[k]}"
+    more = f" ({bad.size} experiments in all)" if bad.size > 1 else ""
+    findings.append(Finding(
+        "start_in_motion", "r", rows, "warned",
+        f"{_src(record)}{which} starts in motion: the reference moves at {v0[k] / record.Ts:.3g} m/s at "
+        f"row {rows[list(bad).index(k)]} ({100 * v0[k] / peak:.0f} % of its peak speed){more}; w = iint u "
+        f"assumes the record starts at rest (its momentum there is missing): start it where the axis rests",
+        float(v0[k] / record.Ts)))
+
+
+def _freezes(record: Record, q_y, findings: list[Finding]) -> np.ndarray | None:
+    """Find runs where y stands exactly still while the reference moves (an encoder freeze); repair
+    them by a polynomial through the neighbours, or refuse a long one. Returns the repaired y or None."""
+    y, r = record.y, record.r
+    n = record.n
+    if n < FREEZE_MIN + 2:
+        return None
+    still = np.asarray(y[1:]) == np.asarray(y[:-1])          # y[k + 1] == y[k]
+    for _, s, _ in record.experiment_bounds()[1:]:
+        still[s - 1] = False
+    edges = np.diff(np.concatenate([[0], still.view(np.int8), [0]]))
+    a0, a1 = np.flatnonzero(edges == 1), np.flatnonzero(edges == -1)  # runs of still[a0:a1]
+    long_ = (a1 - a0) >= FREEZE_MIN - 1
+    a0, a1 = a0[long_], a1[long_]
+    if a0.size == 0:
+        return None
+    res = max(q_y or 0.0, 5 * _noise(y), 1e-9 * _range(y))
+    moved = np.array([float(np.ptp(np.asarray(r[b0:b1 + 1]))) for b0, b1 in zip(a0, a1)])
+    # the encoder catches up after a freeze: y jumps at the run's end (a rest ends smoothly)
+    after = np.minimum(a1 + 1, n - 1)
+    catch = np.abs(np.asarray(y[after], dtype=float) - np.asarray(y[a1], dtype=float))
+    frozen = (moved > FREEZE_MOTION * res) & (catch > FREEZE_MOTION * res)
+    a0, a1, moved = a0[frozen], a1[frozen], moved[frozen]
+    if a0.size == 0:
+        return None
+    src = _src(record)
+    out = np.array(y, dtype=float)
+    bounds = record.experiment_bounds()
+    starts = np.array([s for _, s, _ in bounds])
+    stops = np.array([e for _, _, e in bounds])
+    rows = []
+    for b0, b1, mv in zip(a0, a1, moved):
+        first, last = int(b0) + 1, int(b1)          # y[b0] is the last good value, frozen b0+1..b1
+        length = last - first + 1
+        e = int(np.searchsorted(starts, first, side="right")) - 1
+        lo, hi = first - FREEZE_FIT, last + 1 + FREEZE_FIT
+        where = f"rows {record.first_row + first}-{record.first_row + last}"
+        if length > MAX_FREEZE or lo < starts[e] or hi > stops[e]:
+            raise DataError(
+                f"{src}column 'y' freezes at {float(y[first]):.6g} for {length} samples ({where}) while "
+                f"the reference moves by {mv:.3g}: an encoder freeze (a stalled encoder or a dropped "
+                f"connection), too long or too near an end to repair; cut it out of the record")
+        idx = np.concatenate([np.arange(lo, first), np.arange(last + 1, hi)])
+        centre, scale = (first + last) / 2, (hi - lo) / 2
+        coef = np.polyfit((idx - centre) / scale, np.asarray(y[idx], dtype=float), 5)
+        out[first:last + 1] = np.polyval(coef, (np.arange(first, last + 1) - centre) / scale)
+        rows.append(record.first_row + first)
+    big = int(np.argmax(a1 - a0))
+    findings.append(Finding(
+        "freeze", "y", tuple(rows), "repaired",
+        f"{src}column 'y' stands still for {int(a1[big] - a0[big])} samples from row {rows[big]} while "
+        f"the reference moves by {moved[big]:.3g}: an encoder freeze (not lost counts: y catches up "
+        f"after it); {len(rows)} freeze{'s' if len(rows) > 1 else ''} repaired by a polynomial through "
+        f"the neighbours: rows {_rows_text(rows)}", float(moved[big])))
+    return out
+
+
 def _drift(sub: Record, sigma: float, floor: float, findings: list[Finding]) -> None:
     src = _src(sub)
     r = np.asarray(sub.r)
@@ -707,14 +825,17 @@ def screen(record: Record, *, purpose: str = "identify") -> tuple[Record, FaultR
     if purpose == "reference" or record.u is None or record.y is None:
         return record, FaultReport(record.source, record.n, tuple(findings))
     src = _src(record)
+    _check_units(record)
+    _start_in_motion(record, findings)
     steps = {name: _quantum(getattr(record, name)) for name in ("u", "y")}
     _quantisation(record, findings, steps)
+    unfrozen = _freezes(record, steps["y"], findings)
 
     n = record.n
     declared = record.experiment is not None
     limit = max(MIN_GLITCHES, math.ceil(GLITCH_FRACTION * n))
-    columns = {"y": record.y, "u": record.u}
-    repaired: dict[str, np.ndarray] = {}
+    columns = {"y": record.y if unfrozen is None else unfrozen, "u": record.u}
+    repaired: dict[str, np.ndarray] = {} if unfrozen is None else {"y": unfrozen}
     glitches: dict[str, list[tuple[int, int, float]]] = {"y": [], "u": []}
     cuts: list[tuple[int, float, float]] = []   # (file row, jump, slope jump per sample)
     bounds = record.experiment_bounds()

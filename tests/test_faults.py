@@ -450,7 +450,7 @@ def stepping_force_record(n=600_000, every=40, sigma_u=1e-4, seed=5):
     rng = np.random.default_rng(seed)
     Ts = 1e-3
     t = Ts * np.arange(n)
-    y = 0.5 + 0.2 * np.sin(2 * np.pi * 0.05 * t) + 1e-7 * rng.standard_normal(n)
+    y = 0.4 + 0.2 * (1 - np.cos(2 * np.pi * 0.05 * t)) + 1e-7 * rng.standard_normal(n)   # from rest
     levels = 0.2 * rng.standard_normal(n // every + 1)
     u = np.cos(2 * np.pi * 0.3 * t) + np.repeat(levels, every)[:n] + sigma_u * rng.standard_normal(n)
     return Record(t=t, r=y.copy(), rho=y.copy(), u=u, y=y, source="steps.npz")
@@ -490,3 +490,57 @@ def test_screen_of_many_experiments_equals_the_screen_of_each():
         sub = Record(t=big.t[a:b] - big.t[a], r=big.r[a:b], rho=big.rho[a:b], u=u[a:b], y=y[a:b])
         each |= {(f.column, a + r) for f in screen(sub)[1].of("glitch") for r in f.rows}
     assert rows == each == {("y", 9_200), ("u", 21_003)}
+
+
+# ------------------------------------------------------------------ conventions that name their cause
+
+
+@pytest.mark.parametrize("factor, hint", [(1e3, r"y in mm with r in m\?"), (1e-3, r"r in mm with y in m\?")])
+def test_r_and_y_on_different_scales_are_refused_naming_the_units(clean, factor, hint):
+    rec = clean[SIGMA]
+    with pytest.raises(DataError, match=rf"rec\.csv: columns 'r' and 'y' are on different scales: .*"
+                                        rf"times as much\); {hint}"):
+        screen(with_(rec, y=rec.y * factor))
+
+
+def test_a_record_that_starts_in_motion_is_named(clean):
+    """The first 0.7 s cut off: the record starts at full speed; the warning names the speed."""
+    rec = clean[SIGMA]
+    k = int(np.argmax(np.abs(np.diff(rec.r))))
+    cut = rec.rows(k, rec.n)
+    cut = cut.replace(t=cut.t - cut.t[0], first_row=0)
+    _, report = screen(cut)
+    f = only(report, "start_in_motion")
+    assert f.action == "warned" and f.rows == (0,)
+    assert f.size == pytest.approx(abs(rec.r[k + 1] - rec.r[k]) / rec.Ts, rel=1e-9)
+    assert "starts in motion" in f.message and "100 % of its peak speed" in f.message
+    assert screen(rec)[1].of("start_in_motion") == []                      # the full record: at rest
+
+
+def test_encoder_freeze_while_moving_is_found_named_and_repaired(clean):
+    """y held for 25 samples at full speed (the encoder stalls, then catches up): named a freeze
+    (not lost counts), repaired by a polynomial through the neighbours to within the motion's scale."""
+    rec = clean[SIGMA]
+    k = int(np.argmax(np.abs(np.diff(rec.r)))) - 12
+    y = rec.y.copy()
+    y[k + 1:k + 26] = y[k]
+    out, report = screen(with_(rec, y=y))
+    f = only(report, "freeze")
+    assert (f.column, f.rows, f.action) == ("y", (k + 1,), "repaired")
+    assert "encoder freeze" in f.message and "stands still for 25 samples" in f.message
+    assert report.of("join") == []
+    # the repair: the frozen stretch moved 12 mm; the polynomial puts it back to within 1 um
+    assert abs(rec.y[k + 25] - rec.y[k]) > 1e-2
+    assert np.max(np.abs(out.y - rec.y)) < 1e-6
+    # the old symptom: without the freeze check the catch-up was refused as lost encoder counts
+    long = y.copy()
+    long[k + 1:k + 400] = y[k]
+    with pytest.raises(DataError, match=r"freezes at .* for 399 samples .* encoder freeze"):
+        screen(with_(rec, y=long))
+
+
+def test_a_still_encoder_at_rest_is_not_a_freeze(clean):
+    rec = clean[SIGMA]
+    y = np.round(rec.y / 1e-6) * 1e-6            # a 1 um encoder: constant for long at the rests
+    _, report = screen(with_(rec, y=y))
+    assert report.of("freeze") == []
