@@ -396,6 +396,11 @@ def cmd_identify(args) -> int:
     progress.done()
     result = dict(_as_mapping(result))
     result["faults"] = faults.as_dict()
+    _check_sign(args.data, spec, result)
+    coarse = [f for f in faults.of("quantisation", "u") if f.action == "warned"]
+    if args.strict and coarse:
+        raise LpvffError(f"{coarse[0].message}; its rounding noise is not in the noise model, so the band "
+                         "would not be honest; nothing written (--strict)")
     quality = result.get("fit_quality") or {}
     if args.strict and quality and not quality.get("describes_data", True):
         raise LpvffError(f"{args.data}: the model does not describe the data (normalised residual "
@@ -449,6 +454,21 @@ def cmd_identify(args) -> int:
         if p:
             print(f"wrote {p}")
     return EXIT_OK
+
+
+def _check_sign(data, spec, result) -> None:
+    """Refuse a negative mass or inertia, naming the likely cause (u and y of opposite signs)."""
+    mass_order = 2 - spec.integrations          # w = m y (n = 2), w = J dq/dt (n = 1)
+    for term in spec.terms:
+        if term.order != mass_order or getattr(term, "where", "w") != "w":
+            continue
+        theta = np.asarray((result.get("theta") or {}).get(term.name, []), dtype=float)
+        if theta.size and float(np.max(theta)) < 0:
+            what = "mass" if spec.integrations == 2 else "inertia"
+            raise LpvffError(
+                f"{data}: the identified {what} (term '{term.name}') is {float(np.max(theta)):.4g} < 0: u and "
+                f"y have opposite signs (a drive wired the other way, or an encoder counting backwards); "
+                f"flip the sign of u or of y")
 
 
 RANGE_REFUSE = 0.05

@@ -581,3 +581,44 @@ def test_json_depth_ignores_brackets_in_strings(tmp_path):
     path.write_text(json.dumps({"a": "x"}) [:-1] + ', "b": ' + "[" * 65 + "]" * 65 + "}")
     with pytest.raises(LpvffError, match="nested 66 levels"):
         check_json_depth(path)
+
+
+def _rigid_record(sign=1.0, q=None):
+    """A mass of 1.5 kg (velocity damping 0.1) moved 0.3 m by a minimum-jerk move between rests:
+    u is its exact force."""
+    t = np.arange(3001) * 1e-3
+    tau = np.clip((t - 0.5) / 2.0, 0, 1)
+    y = 0.2 + 0.3 * (10 * tau**3 - 15 * tau**4 + 6 * tau**5)
+    v = 0.3 / 2.0 * (30 * tau**2 - 60 * tau**3 + 30 * tau**4)
+    a = 0.3 / 4.0 * (60 * tau - 180 * tau**2 + 120 * tau**3)
+    u = 1.5 * a + 0.1 * v
+    if q is not None:
+        u = np.round(u / q) * q
+    return {"t": t, "r": y, "rho": y.copy(), "u": sign * u, "y": y + 1e-9 * np.sin(37 * t)}
+
+
+def test_opposite_signs_of_u_and_y_are_refused_naming_the_cause(tmp_path, capsys):
+    good, bad = tmp_path / "good.npz", tmp_path / "bad.npz"
+    save_record(good, _rigid_record())
+    save_record(bad, _rigid_record(-1.0))
+    out = tmp_path / "m.json"
+    assert main(["identify", str(good), "--json", str(out), "--quiet"]) == 0
+    mass = json.loads(out.read_text())["theta"]["acceleration"]
+    assert np.allclose(mass, 1.5, rtol=1e-3)             # the sign check passes a true mass
+    capsys.readouterr()
+    out.unlink()
+    assert main(["identify", str(bad), "--json", str(out), "--quiet"]) == 2
+    line = one_error_line(capsys.readouterr().err, "identify")
+    assert "the identified mass (term 'acceleration') is -1.5" in line
+    assert "u and y have opposite signs" in line and not out.exists()
+
+
+def test_coarse_dac_is_refused_with_strict(tmp_path, capsys):
+    path = tmp_path / "q.npz"
+    save_record(path, _rigid_record(q=0.01))             # a DAC with a 10 mN step
+    out = tmp_path / "m.json"
+    assert main(["identify", str(path), "--json", str(out), "--quiet", "--strict"]) == 2
+    line = one_error_line(capsys.readouterr().err, "identify")
+    assert "quantised to a step of 0.01 N" in line and "--strict" in line and not out.exists()
+    assert main(["identify", str(path), "--json", str(out), "--quiet"]) == 0
+    assert "rounding noise" in capsys.readouterr().err
