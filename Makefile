@@ -40,9 +40,8 @@ HTML_STAMP := _build/html/.lpvff-built
 BOOK_SOURCES := _config.yml _toc.yml $(shell find book -type f \
 	-not -path '*/.ipynb_checkpoints/*' -not -name '*.pyc' 2>/dev/null)
 
-# Same numerical set-up as CI: single-threaded BLAS (many small problems on 2 cores), no display.
-export OPENBLAS_NUM_THREADS ?= 1
-export OMP_NUM_THREADS ?= 1
+# Same set-up as CI: no display. BLAS threads are left as the reader has them (OPENBLAS_NUM_THREADS
+# unset, as in a reader's own Jupyter): the package limits them itself where it matters (lpvff.threads).
 export MPLBACKEND ?= Agg
 export PIP_DISABLE_PIP_VERSION_CHECK := 1
 

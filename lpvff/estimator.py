@@ -51,6 +51,7 @@ from .basis import HilbertBasis, TensorHilbertBasis
 from .errors import SolverError
 from .functions import ParameterFunction
 from .kernels import ConstantKernel, Kernel, SquaredExponential
+from .threads import limits_blas
 
 EXACT_MAX_N = 20000
 """Largest record the exact solver accepts (its Gram matrix alone is 8 N^2 bytes)."""
@@ -587,6 +588,7 @@ class KernelEstimator:
         return lml, np.asarray(grad)
 
     # -------------------------------------------------------------------- fit
+    @limits_blas
     def fit(self, rho, regressors: dict, w) -> "KernelEstimator":
         """Estimate theta_i(rho) from data (and tune hyperparameters when ``optimize``)."""
         self._setup(rho, regressors, w)
@@ -616,6 +618,7 @@ class KernelEstimator:
         self._posterior()
         return self
 
+    @limits_blas
     def fit_statistics(self, stats: WeightStatistics) -> "KernelEstimator":
         """Fit from :class:`WeightStatistics` of the raw data instead of the samples.
 
@@ -961,6 +964,7 @@ def _length_scale_groups(rho_range, ells, accuracy: float, cap: int = GRID_MAX_B
     return groups, capped
 
 
+@limits_blas
 def integrate_length_scale(estimator: KernelEstimator, rho, regressors: dict, w, term: str,
                            n_grid: int = 25, one_pass: bool = True) -> LengthScaleMixture:
     """Integrate the length scale of ``term``'s squared-exponential kernel out of the posterior.

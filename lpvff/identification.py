@@ -42,6 +42,7 @@ from .estimator import KernelEstimator, LengthScaleMixture, integrate_length_sca
 from .feedforward import section52
 from .kernels import ConstantKernel, SquaredExponential
 from .model import FRICTION, NOISE_MODELS, FeedforwardModel, ModelSpec, nfold_integral, regressors as model_regressors
+from .threads import limits_blas
 
 METHODS = ("lowpass", "raw", "filtered_output")
 RAW_NOISE_LIMIT = 1e-3
@@ -281,6 +282,7 @@ def _rho_range(rho) -> tuple:
 
 
 # ------------------------------------------------------------------ identify
+@limits_blas
 def identify(t, u, y, rho, *, spec: ModelSpec | None = None, experiment=None, method: str = "lowpass",
              solver: str = "scalable", w=None, cutoff: float | None = None, sigma: float | None = None,
              kernels: dict | None = None, decimate: bool = True, spacing: float = 1.0, edge: float = 1.0,

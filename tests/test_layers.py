@@ -18,7 +18,7 @@ PACKAGE = Path(__file__).resolve().parents[1] / "lpvff"
 
 LAYERS = {
     # 0: data and systems
-    "errors": 0, "signals": 0, "progress": 0, "dataio": 0, "faults": 0, "robot": 0,
+    "errors": 0, "signals": 0, "progress": 0, "dataio": 0, "faults": 0, "robot": 0, "threads": 0,
     "plant": 0, "controller": 0, "trajectory": 0, "simulation": 0,
     # 1: kernels, bases, parameter functions, the estimator
     "kernels": 1, "basis": 1, "functions": 1, "estimator": 1,

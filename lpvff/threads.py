@@ -1,0 +1,62 @@
+"""How many threads the BLAS under numpy and scipy may use while the package computes.
+
+The package's linear algebra is many small and medium problems (QR factors of a few thousand rows,
+Cholesky factors of a few hundred, thousands of likelihood evaluations). A multi-threaded OpenBLAS
+spends more time waking and synchronising its threads on such problems than it saves: on a 2-core
+machine ``identify`` of a 3000-sample record ran 1.3-2.5 times slower with ``OPENBLAS_NUM_THREADS``
+unset than with it set to 1 (issue 18), and results moved in the last digits with the thread count.
+So the heavy computations run under :func:`limited_blas` (via :func:`limits_blas`), with
+:mod:`threadpoolctl`:
+
+* ``LPVFF_BLAS_THREADS=N`` sets the limit explicitly (``0``: no limit);
+* otherwise, when the user has set ``OPENBLAS_NUM_THREADS``, ``OMP_NUM_THREADS``,
+  ``MKL_NUM_THREADS`` or ``BLIS_NUM_THREADS``, their choice is kept;
+* otherwise BLAS runs on :data:`DEFAULT_THREADS` thread.
+"""
+from __future__ import annotations
+
+import functools
+import os
+from contextlib import contextmanager
+
+from threadpoolctl import threadpool_limits
+
+__all__ = ["limited_blas", "limits_blas", "blas_limit", "DEFAULT_THREADS", "LIMIT_ENV"]
+
+DEFAULT_THREADS = 1
+LIMIT_ENV = "LPVFF_BLAS_THREADS"
+USER_ENV = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS", "BLIS_NUM_THREADS")
+
+
+def blas_limit() -> int | None:
+    """The thread limit in force (None: leave BLAS as it is)."""
+    value = os.environ.get(LIMIT_ENV, "").strip()
+    if value:
+        try:
+            n = int(value)
+        except ValueError:
+            raise ValueError(f"{LIMIT_ENV}={value!r} is not a whole number of threads") from None
+        return None if n <= 0 else n
+    if any(os.environ.get(k, "").strip() for k in USER_ENV):
+        return None
+    return DEFAULT_THREADS
+
+
+@contextmanager
+def limited_blas():
+    """Run the block with BLAS limited to :func:`blas_limit` threads (nested use is cheap)."""
+    limit = blas_limit()
+    if limit is None:
+        yield
+        return
+    with threadpool_limits(limits=limit, user_api="blas"):
+        yield
+
+
+def limits_blas(func):
+    """Decorator: run ``func`` under :func:`limited_blas`."""
+    @functools.wraps(func)
+    def wrapper(*args, **kwargs):
+        with limited_blas():
+            return func(*args, **kwargs)
+    return wrapper

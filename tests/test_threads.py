@@ -1,0 +1,37 @@
+"""lpvff.threads: the heavy linear algebra runs on a fixed number of BLAS threads, whatever the
+caller's thread pool, unless the user chose one."""
+import pytest
+from threadpoolctl import threadpool_info, threadpool_limits
+
+from lpvff.threads import LIMIT_ENV, USER_ENV, blas_limit, limited_blas
+
+
+def _blas_threads():
+    return {i["num_threads"] for i in threadpool_info() if i["user_api"] == "blas"}
+
+
+@pytest.fixture
+def clean_env(monkeypatch):
+    for k in (LIMIT_ENV, *USER_ENV):
+        monkeypatch.delenv(k, raising=False)
+    return monkeypatch
+
+
+def test_limit_follows_the_environment(clean_env):
+    assert blas_limit() == 1
+    clean_env.setenv("OPENBLAS_NUM_THREADS", "2")
+    assert blas_limit() is None                       # the user's choice is kept
+    clean_env.setenv(LIMIT_ENV, "3")
+    assert blas_limit() == 3
+    clean_env.setenv(LIMIT_ENV, "0")
+    assert blas_limit() is None
+    clean_env.setenv(LIMIT_ENV, "many")
+    with pytest.raises(ValueError, match=LIMIT_ENV):
+        blas_limit()
+
+
+def test_inside_the_limit_blas_runs_on_one_thread(clean_env):
+    with threadpool_limits(limits=2, user_api="blas"):
+        with limited_blas():
+            assert _blas_threads() == {1}
+        assert _blas_threads() == {2}                  # restored on the way out
