@@ -1,5 +1,6 @@
 """lpvff.threads: the heavy linear algebra runs on a fixed number of BLAS threads, whatever the
 caller's thread pool, unless the user chose one."""
+import numpy  # noqa: F401 - loads the BLAS whose threads are counted
 import pytest
 from threadpoolctl import threadpool_info, threadpool_limits
 
