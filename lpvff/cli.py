@@ -15,6 +15,7 @@ in the command-line layer only, and still checks the direction of every import).
 from __future__ import annotations
 
 import argparse
+import contextlib
 import io
 import json
 import math
@@ -103,6 +104,11 @@ def build_parser() -> argparse.ArgumentParser:
                    "default: the spec's ('increments' when it declares friction)")
     p.add_argument("--strict", action="store_true",
                    help="exit non-zero (writing nothing) when the fit says the model does not describe the data")
+    where = p.add_mutually_exclusive_group()
+    where.add_argument("--workers", metavar="N", type=int, default=None,
+                       help="run the block reduction on a local dask.distributed cluster of N worker processes")
+    where.add_argument("--scheduler", metavar="ADDRESS", default=None,
+                       help="run the block reduction on the running dask.distributed scheduler at ADDRESS")
     p.set_defaults(func=cmd_identify)
 
     p = sub.add_parser(
@@ -390,7 +396,12 @@ def cmd_identify(args) -> int:
     with progress.stage(f"screening {args.data} for faults"):
         record, faults = screen(record, purpose="identify")
     check_rho_spread(record, "identify")
-    with progress.stage(f"identifying ({record.n} samples, {len(spec.columns)} parameters)"):
+    cluster = contextlib.nullcontext()
+    if args.workers is not None or args.scheduler is not None:
+        from lpvff.distributed import reduction_on
+
+        cluster = reduction_on(args.workers, args.scheduler)
+    with cluster, progress.stage(f"identifying ({record.n} samples, {len(spec.columns)} parameters)"):
         ident, result = identify_record(record, spec=spec, solver=args.solver, method=args.method,
                                         noise_model=args.noise_model)
     progress.done()

@@ -59,6 +59,10 @@ EXACT_MAX_N = 20000
 _CHUNK = 4096
 """Rows of the feature matrix evaluated and reduced at a time (weight-space fits)."""
 
+REDUCER = None
+"""Where :meth:`WeightStatistics.reduce` runs: None (in process) or a function with the signature of
+:meth:`WeightStatistics.from_samples` (:func:`lpvff.distributed.reduction_on` sets it)."""
+
 
 def _r_factor(H: np.ndarray, w: np.ndarray, chunk: int = 8192):
     """``R``, ``Q^T w`` and ``||w - Q Q^T w||^2`` of ``H = Q R`` without forming Q.
@@ -210,6 +214,14 @@ class WeightStatistics:
         d = np.concatenate([1 / np.asarray(column_scale, dtype=float), [1 / w_scale]])
         out._Ra, out.n = self._Ra * d[None, :], self.n
         return out
+
+    @classmethod
+    def reduce(cls, rho, regressors: dict, w, bases: dict, chunk: int = 4096) -> "WeightStatistics":
+        """:meth:`from_samples`, or on the cluster that :mod:`lpvff.distributed` installed as the
+        reducer (the same statistics to round-off: the blocks merge in another order)."""
+        if REDUCER is not None:
+            return REDUCER(rho, regressors, w, bases, chunk)
+        return cls.from_samples(rho, regressors, w, bases, chunk)
 
     @classmethod
     def from_samples(cls, rho, regressors: dict, w, bases: dict, chunk: int = 4096) -> "WeightStatistics":
@@ -388,6 +400,12 @@ class KernelEstimator:
                 for i in range(0, self.N_, _CHUNK):
                     st.update(self.H_[i:i + _CHUNK], w[i:i + _CHUNK])
                 self._use_statistics(st)
+        elif REDUCER is not None:
+            self.H_ = None
+            st = WeightStatistics.reduce(self.rho_, {b.name: b.raw / b.scale for b in self.blocks},
+                                         self.w_raw_ / self.w_scale_, {b.name: b.basis for b in self.blocks},
+                                         _CHUNK)
+            self._use_statistics(st)
         else:
             self.H_ = None
             st = WeightStatistics(P, layout)
@@ -1008,7 +1026,7 @@ def integrate_length_scale(estimator: KernelEstimator, rho, regressors: dict, w,
         groups, capped = _length_scale_groups(estimator.rho_range_, ells, estimator.accuracy)
         for idx, basis, Ms in groups:
             bases.append(basis)
-            st = WeightStatistics.from_samples(
+            st = WeightStatistics.reduce(
                 rho, regressors, w, {b.name: (basis if b.name == term else b.basis) for b in estimator.blocks})
             for k, M in zip(idx, Ms):
                 cols, layout, P = [], [], 0

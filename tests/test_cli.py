@@ -622,3 +622,8 @@ def test_coarse_dac_is_refused_with_strict(tmp_path, capsys):
     assert "quantised to a step of 0.01 N" in line and "--strict" in line and not out.exists()
     assert main(["identify", str(path), "--json", str(out), "--quiet"]) == 0
     assert "rounding noise" in capsys.readouterr().err
+
+
+def test_identify_workers_zero_is_one_line(data_file, capsys):
+    assert main(["identify", str(data_file), "--workers", "0"]) == 2
+    assert "--workers must be at least 1" in one_error_line(capsys.readouterr().err, "identify")

@@ -21,7 +21,7 @@ LAYERS = {
     "errors": 0, "signals": 0, "progress": 0, "dataio": 0, "faults": 0, "robot": 0, "threads": 0,
     "plant": 0, "controller": 0, "trajectory": 0, "simulation": 0,
     # 1: kernels, bases, parameter functions, the estimator
-    "kernels": 1, "basis": 1, "functions": 1, "estimator": 1,
+    "kernels": 1, "basis": 1, "functions": 1, "estimator": 1, "distributed": 1,
     # 2: the feedforward model and its identifiers
     "model": 2, "feedforward": 2, "identification": 2, "iv": 2,
     # 3: closing the loop on measured data
