@@ -187,10 +187,11 @@ def time_identify(data, extra=(), env=()) -> dict:
         p = subprocess.run(cmd, capture_output=True, text=True, env=environ, cwd=ROOT)
         wall = time.perf_counter() - t0
         rss = re.search(r"Maximum resident set size \(kbytes\): (\d+)", p.stderr)
+        cpu = sum(float(m) for m in re.findall(r"(?:User|System) time \(seconds\): ([\d.]+)", p.stderr))
         err = theta_error(out) if p.returncode == 0 else None
         lines = [ln for ln in p.stderr.splitlines() if not ln.startswith("\t")
                  and "Command being timed" not in ln]
-        return {"wall": wall, "rss_mb": int(rss.group(1)) / 1024 if rss else None,
+        return {"wall": wall, "cpu": cpu, "rss_mb": int(rss.group(1)) / 1024 if rss else None,
                 "rc": p.returncode, "theta_snap_error": err, "load": load,
                 "stderr": "\n".join(lines), "stdout": p.stdout}
 
@@ -228,7 +229,7 @@ def main(argv=None) -> None:
         r = time_identify(a.path, extra, a.env)
         err = r["theta_snap_error"]
         print(f"identify {a.path} {' '.join(extra)} [{' '.join(a.env) or 'environment as is'}]: "
-              f"exit {r['rc']}, wall {r['wall']:.2f} s, peak RSS {r['rss_mb']:.0f} MB, theta_snap "
+              f"exit {r['rc']}, wall {r['wall']:.2f} s, CPU {r['cpu']:.2f} s, peak RSS {r['rss_mb']:.0f} MB, theta_snap "
               f"error {'n/a' if err is None else f'{err:.3g}'} (load {r['load']:.2f})")
         if r["stderr"].strip():
             print(r["stderr"].strip())

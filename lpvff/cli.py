@@ -468,18 +468,28 @@ def cmd_identify(args) -> int:
 
 
 def _check_sign(data, spec, result) -> None:
-    """Refuse a negative mass or inertia, naming the likely cause (u and y of opposite signs)."""
-    mass_order = 2 - spec.integrations          # w = m y (n = 2), w = J dq/dt (n = 1)
-    for term in spec.terms:
-        if term.order != mass_order or getattr(term, "where", "w") != "w":
-            continue
-        theta = np.asarray((result.get("theta") or {}).get(term.name, []), dtype=float)
-        if theta.size and float(np.max(theta)) < 0:
-            what = "mass" if spec.integrations == 2 else "inertia"
-            raise LpvffError(
-                f"{data}: the identified {what} (term '{term.name}') is {float(np.max(theta)):.4g} < 0: u and "
-                f"y have opposite signs (a drive wired the other way, or an encoder counting backwards); "
-                f"flip the sign of u or of y")
+    """Refuse a negative mass or inertia, naming the likely cause (u and y of opposite signs).
+
+    The mass (inertia) is the sum of the w-domain terms on the regressor of order 2 - n (``y`` for
+    n = 2: w = m y; ``dy/dt`` for n = 1: w = J dq/dt), e.g. J0 + a GP in rho; it is refused when it
+    is negative over the whole grid."""
+    mass_order = 2 - spec.integrations
+    theta = result.get("theta") or {}
+    names = [t.name for t in spec.terms
+             if t.order == mass_order and getattr(t, "where", "w") == "w" and t.name in theta]
+    if not names:
+        return
+    parts = [np.asarray(theta[n], dtype=float) for n in names]
+    if len({p.shape for p in parts}) != 1 or parts[0].size == 0:
+        return
+    total = np.sum(parts, axis=0)
+    if float(np.max(total)) < 0:
+        what = "mass" if spec.integrations == 2 else "inertia"
+        terms = " + ".join(f"'{n}'" for n in names)
+        raise LpvffError(
+            f"{data}: the identified {what} (term {terms}) is {float(np.max(total)):.4g} < 0: u and y "
+            f"have opposite signs (a drive wired the other way, or an encoder counting backwards); "
+            f"flip the sign of u or of y")
 
 
 RANGE_REFUSE = 0.05
