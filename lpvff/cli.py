@@ -15,6 +15,7 @@ in the command-line layer only, and still checks the direction of every import).
 from __future__ import annotations
 
 import argparse
+import contextlib
 import io
 import json
 import math
@@ -26,7 +27,8 @@ from collections.abc import Callable, Mapping, Sequence
 import numpy as np
 
 from lpvff import __version__
-from lpvff.dataio import Record, check_output_path, check_rho_spread, load_record, load_reference
+from lpvff.dataio import (Record, check_json_depth, check_output_path, check_rho_spread, load_record,
+                          load_reference)
 from lpvff.errors import DataError, LpvffError
 from lpvff.faults import screen
 from lpvff.identification import WEAK_EXCITATION, identify_record
@@ -102,6 +104,11 @@ def build_parser() -> argparse.ArgumentParser:
                    "default: the spec's ('increments' when it declares friction)")
     p.add_argument("--strict", action="store_true",
                    help="exit non-zero (writing nothing) when the fit says the model does not describe the data")
+    where = p.add_mutually_exclusive_group()
+    where.add_argument("--workers", metavar="N", type=int, default=None,
+                       help="run the block reduction on a local dask.distributed cluster of N worker processes")
+    where.add_argument("--scheduler", metavar="ADDRESS", default=None,
+                       help="run the block reduction on the running dask.distributed scheduler at ADDRESS")
     p.set_defaults(func=cmd_identify)
 
     p = sub.add_parser(
@@ -119,6 +126,9 @@ def build_parser() -> argparse.ArgumentParser:
                    "quantised reference; default: none)")
     p.add_argument("--variant", choices=("dynamic", "static", "lti"), default="dynamic",
                    help="dynamic LPV (default, exact chain rule), static LPV, or LTI (rho frozen mid-range)")
+    p.add_argument("--extrapolate", action="store_true",
+                   help="write the feedforward for a reference that leaves the model's rho range by more than "
+                   "5 %% of it (refused without this flag), with a warning: theta there is the prior's extrapolation")
     p.set_defaults(func=cmd_feedforward)
 
     p = sub.add_parser(
@@ -377,6 +387,8 @@ def cmd_identify(args) -> int:
     plot_path = outputs.declare("--plot", args.plot)
     if plot_path and not plot_path.lower().endswith(".png"):
         raise DataError(f"--plot {plot_path}: the figure is written as PNG; give a .png file name")
+    if args.model:
+        check_json_depth(args.model, "model spec")
     spec = ModelSpec.load(args.model) if args.model else ModelSpec.paper()
     progress = Progress(quiet=args.quiet)
     with progress.stage(f"reading {args.data}"):
@@ -384,12 +396,22 @@ def cmd_identify(args) -> int:
     with progress.stage(f"screening {args.data} for faults"):
         record, faults = screen(record, purpose="identify")
     check_rho_spread(record, "identify")
-    with progress.stage(f"identifying ({record.n} samples, {len(spec.columns)} parameters)"):
+    cluster = contextlib.nullcontext()
+    if args.workers is not None or args.scheduler is not None:
+        from lpvff.distributed import reduction_on
+
+        cluster = reduction_on(args.workers, args.scheduler)
+    with cluster, progress.stage(f"identifying ({record.n} samples, {len(spec.columns)} parameters)"):
         ident, result = identify_record(record, spec=spec, solver=args.solver, method=args.method,
                                         noise_model=args.noise_model)
     progress.done()
     result = dict(_as_mapping(result))
     result["faults"] = faults.as_dict()
+    _check_sign(args.data, spec, result)
+    coarse = [f for f in faults.of("quantisation", "u") if f.action == "warned"]
+    if args.strict and coarse:
+        raise LpvffError(f"{coarse[0].message}; its rounding noise is not in the noise model, so the band "
+                         "would not be honest; nothing written (--strict)")
     quality = result.get("fit_quality") or {}
     if args.strict and quality and not quality.get("describes_data", True):
         raise LpvffError(f"{args.data}: the model does not describe the data (normalised residual "
@@ -445,6 +467,31 @@ def cmd_identify(args) -> int:
     return EXIT_OK
 
 
+def _check_sign(data, spec, result) -> None:
+    """Refuse a negative mass or inertia, naming the likely cause (u and y of opposite signs).
+
+    The mass (inertia) is the sum of the w-domain terms on the regressor of order 2 - n (``y`` for
+    n = 2: w = m y; ``dy/dt`` for n = 1: w = J dq/dt), e.g. J0 + a GP in rho; it is refused when it
+    is negative over the whole grid."""
+    mass_order = 2 - spec.integrations
+    theta = result.get("theta") or {}
+    names = [t.name for t in spec.terms
+             if t.order == mass_order and getattr(t, "where", "w") == "w" and t.name in theta]
+    if not names:
+        return
+    parts = [np.asarray(theta[n], dtype=float) for n in names]
+    if len({p.shape for p in parts}) != 1 or parts[0].size == 0:
+        return
+    total = np.sum(parts, axis=0)
+    if float(np.max(total)) < 0:
+        what = "mass" if spec.integrations == 2 else "inertia"
+        terms = " + ".join(f"'{n}'" for n in names)
+        raise LpvffError(
+            f"{data}: the identified {what} (term {terms}) is {float(np.max(total)):.4g} < 0: u and y "
+            f"have opposite signs (a drive wired the other way, or an encoder counting backwards); "
+            f"flip the sign of u or of y")
+
+
 RANGE_REFUSE = 0.05
 """A reference that leaves the model's rho range by more than this fraction of the range is refused."""
 
@@ -460,9 +507,25 @@ def _table_csv(columns, rows) -> str:
     return buf.getvalue()
 
 
+def _beyond_range(model, rho) -> str:
+    """How far ``rho`` leaves the model's range: in rho units and as % of the range, per dimension."""
+    rho = np.asarray(rho, dtype=float).reshape(rho.shape[0], -1)
+    ranges = [model.rho_range] if model.dim == 1 else list(model.rho_range)
+    parts = []
+    for k, (lo, hi) in enumerate(ranges):
+        lo, hi = float(lo), float(hi)
+        below, above = lo - float(rho[:, k].min()), float(rho[:, k].max()) - hi
+        name = "rho" if model.dim == 1 else f"rho_{k + 1}"
+        for side, d in (("below", below), ("above", above)):
+            if d > 0:
+                parts.append(f"{name} up to {d:.4g} {side} it ({100 * d / (hi - lo):.3g} % of the range)")
+    return "; ".join(parts) if parts else "at the edge of the range"
+
+
 def cmd_feedforward(args) -> int:
     outputs = _Outputs(inputs=[args.model, args.reference])
     out_path = outputs.declare("--output", args.output)
+    check_json_depth(args.model)
     model = load_model(args.model)
     ref_rec, _ = screen(load_reference(args.reference), purpose="reference")
     rho = np.asarray(ref_rec.rho, dtype=float)
@@ -470,9 +533,10 @@ def cmd_feedforward(args) -> int:
         raise DataError(f"{args.reference}: the reference has {1 if rho.ndim == 1 else rho.shape[1]} scheduling "
                         f"variable(s), the model {model.dim}")
     outside = model.outside_range(rho)
-    if outside and not model.within_range(rho, RANGE_REFUSE):
+    far = bool(outside) and not model.within_range(rho, RANGE_REFUSE)
+    if far and not args.extrapolate:
         raise DataError(f"{args.reference}: {outside}: more than {100 * RANGE_REFUSE:g} % beyond it, where "
-                        "theta is the prior's extrapolation; refused")
+                        "theta is the prior's extrapolation; refused (--extrapolate writes it anyway)")
     r, rho_f = ref_rec.r, rho
     if args.cutoff is not None:
         if not 0 < args.cutoff < 0.5 / ref_rec.Ts:
@@ -490,7 +554,9 @@ def cmd_feedforward(args) -> int:
     finally:
         outputs.discard()
     if outside:
-        _warn("lpvff feedforward", f"{args.reference}: {outside}")
+        beyond = _beyond_range(model, rho)
+        _warn("lpvff feedforward", f"{args.reference}: {outside}: {beyond}; theta there is the prior's "
+              f"extrapolation{' (--extrapolate)' if far else ''}")
     u = forces["u_ff"]
     print(f"feedforward ({args.variant}) of {args.model} for {args.reference}: {ref.t.size} samples, "
           f"u_ff from {u.min():.4g} to {u.max():.4g}, rms {np.sqrt(np.mean(u**2)):.4g}")
@@ -503,6 +569,7 @@ def cmd_feedforward(args) -> int:
 def cmd_export(args) -> int:
     outputs = _Outputs(inputs=[args.model])
     out_path = outputs.declare("--output", args.output)
+    check_json_depth(args.model)
     model = load_model(args.model)
     cols, rows, err = model.export_table(args.points)
     text = _table_csv(cols, rows)
@@ -555,6 +622,8 @@ def cmd_diagnose(args) -> int:
 
     if args.model and plot_path:
         raise DataError("--plot draws the diagnosis of the paper's model; with --model use identify --plot on the result")
+    if args.model:
+        check_json_depth(args.model, "model spec")
     spec = ModelSpec.load(args.model) if args.model else None
     progress = Progress(quiet=args.quiet)
     with progress.stage(f"diagnosing ({record.n} samples)"):
@@ -634,6 +703,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         message = _one_line(exc)
     except MemoryError:
         message = "out of memory (for a long record use --solver scalable)"
+    except RecursionError:
+        message = "an input is nested too deeply to read (RecursionError); a model file is a few levels deep"
     except OSError as exc:
         reason = exc.strerror or _one_line(exc)
         message = f"{exc.filename}: {reason}" if getattr(exc, "filename", None) else reason

@@ -51,12 +51,17 @@ from .basis import HilbertBasis, TensorHilbertBasis
 from .errors import SolverError
 from .functions import ParameterFunction
 from .kernels import ConstantKernel, Kernel, SquaredExponential
+from .threads import limits_blas
 
 EXACT_MAX_N = 20000
 """Largest record the exact solver accepts (its Gram matrix alone is 8 N^2 bytes)."""
 
 _CHUNK = 4096
 """Rows of the feature matrix evaluated and reduced at a time (weight-space fits)."""
+
+REDUCER = None
+"""Where :meth:`WeightStatistics.reduce` runs: None (in process) or a function with the signature of
+:meth:`WeightStatistics.from_samples` (:func:`lpvff.distributed.reduction_on` sets it)."""
 
 
 def _r_factor(H: np.ndarray, w: np.ndarray, chunk: int = 8192):
@@ -209,6 +214,14 @@ class WeightStatistics:
         d = np.concatenate([1 / np.asarray(column_scale, dtype=float), [1 / w_scale]])
         out._Ra, out.n = self._Ra * d[None, :], self.n
         return out
+
+    @classmethod
+    def reduce(cls, rho, regressors: dict, w, bases: dict, chunk: int = 4096) -> "WeightStatistics":
+        """:meth:`from_samples`, or on the cluster that :mod:`lpvff.distributed` installed as the
+        reducer (the same statistics to round-off: the blocks merge in another order)."""
+        if REDUCER is not None:
+            return REDUCER(rho, regressors, w, bases, chunk)
+        return cls.from_samples(rho, regressors, w, bases, chunk)
 
     @classmethod
     def from_samples(cls, rho, regressors: dict, w, bases: dict, chunk: int = 4096) -> "WeightStatistics":
@@ -387,6 +400,12 @@ class KernelEstimator:
                 for i in range(0, self.N_, _CHUNK):
                     st.update(self.H_[i:i + _CHUNK], w[i:i + _CHUNK])
                 self._use_statistics(st)
+        elif REDUCER is not None:
+            self.H_ = None
+            st = WeightStatistics.reduce(self.rho_, {b.name: b.raw / b.scale for b in self.blocks},
+                                         self.w_raw_ / self.w_scale_, {b.name: b.basis for b in self.blocks},
+                                         _CHUNK)
+            self._use_statistics(st)
         else:
             self.H_ = None
             st = WeightStatistics(P, layout)
@@ -587,6 +606,7 @@ class KernelEstimator:
         return lml, np.asarray(grad)
 
     # -------------------------------------------------------------------- fit
+    @limits_blas
     def fit(self, rho, regressors: dict, w) -> "KernelEstimator":
         """Estimate theta_i(rho) from data (and tune hyperparameters when ``optimize``)."""
         self._setup(rho, regressors, w)
@@ -616,6 +636,7 @@ class KernelEstimator:
         self._posterior()
         return self
 
+    @limits_blas
     def fit_statistics(self, stats: WeightStatistics) -> "KernelEstimator":
         """Fit from :class:`WeightStatistics` of the raw data instead of the samples.
 
@@ -961,6 +982,7 @@ def _length_scale_groups(rho_range, ells, accuracy: float, cap: int = GRID_MAX_B
     return groups, capped
 
 
+@limits_blas
 def integrate_length_scale(estimator: KernelEstimator, rho, regressors: dict, w, term: str,
                            n_grid: int = 25, one_pass: bool = True) -> LengthScaleMixture:
     """Integrate the length scale of ``term``'s squared-exponential kernel out of the posterior.
@@ -1004,7 +1026,7 @@ def integrate_length_scale(estimator: KernelEstimator, rho, regressors: dict, w,
         groups, capped = _length_scale_groups(estimator.rho_range_, ells, estimator.accuracy)
         for idx, basis, Ms in groups:
             bases.append(basis)
-            st = WeightStatistics.from_samples(
+            st = WeightStatistics.reduce(
                 rho, regressors, w, {b.name: (basis if b.name == term else b.basis) for b in estimator.blocks})
             for k, M in zip(idx, Ms):
                 cols, layout, P = [], [], 0

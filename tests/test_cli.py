@@ -513,3 +513,117 @@ def test_diagnose_model_with_plot_is_refused_in_one_line(data_file, tmp_path, ca
     assert main(["diagnose", str(data_file), "--model", str(spec), "--plot", str(tmp_path / "d.png")]) == 2
     assert "--plot" in one_error_line(capsys.readouterr().err, "diagnose")
     assert not (tmp_path / "d.png").exists()
+
+
+# ---------------------------------------------------------------- feedforward outside the range
+
+
+def _snap_model_file(tmp_path):
+    from lpvff.basis import HilbertBasis
+    from lpvff.functions import BasisExpansion, constant
+    from lpvff.model import FeedforwardModel, ModelSpec
+
+    model = FeedforwardModel(ModelSpec.paper(), {
+        "velocity": constant(0.1), "acceleration": constant(1.5),
+        "snap": BasisExpansion(HilbertBasis(0.5, 0.6, 12), 1e-5 * np.linspace(1, 2, 12))}, (0.2, 0.8))
+    path = tmp_path / "m.json"
+    path.write_text(json.dumps({"model": model.to_dict()}))
+    return path, model
+
+
+def test_feedforward_outside_the_range_is_refused_unless_extrapolate(tmp_path, capsys):
+    """A reference 12 % of the range beyond it: refused in one line; with --extrapolate written, with
+    a warning that says how far (in rho and in % of the range) and that theta is the prior's there."""
+    from lpvff.model import Reference
+
+    path, model = _snap_model_file(tmp_path)
+    t = np.arange(2000) * 1e-3
+    r = 0.5 + 0.372 * np.sin(np.pi * t / t[-1]) ** 2          # up to 0.872: 0.072 = 12 % beyond 0.8
+    ref = tmp_path / "ref.csv"
+    save_record(ref, {"t": t, "r": r, "rho": r})
+    out = tmp_path / "ff.csv"
+    assert main(["feedforward", str(path), str(ref), "--output", str(out)]) == 2
+    line = one_error_line(capsys.readouterr().err, "feedforward")
+    assert "more than 5 % beyond it" in line and "--extrapolate" in line
+    assert not out.exists()
+    assert main(["feedforward", str(path), str(ref), "--output", str(out), "--extrapolate"]) == 0
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("lpvff feedforward: warning: "), err
+    assert "rho up to 0.072 above it (12 % of the range)" in err[0]
+    assert "prior's extrapolation" in err[0]
+    # what is written is the model's force there (the same exact chain rule as inside the range)
+    table = np.loadtxt(out, delimiter=",", skiprows=1)
+    expected = model.force(Reference.from_samples(t, r, r))["u_ff"]
+    np.testing.assert_allclose(table[:, 1], expected, rtol=1e-12, atol=1e-12)
+
+
+@pytest.mark.parametrize("command", ["feedforward", "export", "identify", "diagnose"])
+def test_a_model_file_nested_1000_levels_deep_is_one_line(tmp_path, data_file, capsys, command):
+    deep = tmp_path / "deep.json"
+    deep.write_text('{"terms": ' + "[" * 1000 + "]" * 1000 + ', "note": "[[[ in a string ]]"}')
+    ref = tmp_path / "ref.csv"
+    save_record(ref, {k: v for k, v in make_columns().items() if k in ("t", "r", "rho")})
+    argv = {"feedforward": ["feedforward", str(deep), str(ref), "--output", str(tmp_path / "o.csv")],
+            "export": ["export", str(deep), "--output", str(tmp_path / "o.csv")],
+            "identify": ["identify", str(data_file), "--model", str(deep)],
+            "diagnose": ["diagnose", str(data_file), "--model", str(deep)]}[command]
+    assert main(argv) == 2
+    line = one_error_line(capsys.readouterr().err, command)
+    assert "nested 1001 levels deep (more than 64)" in line and "deep.json" in line
+
+
+def test_json_depth_ignores_brackets_in_strings(tmp_path):
+    from lpvff.dataio import check_json_depth
+
+    path = tmp_path / "s.json"
+    path.write_text(json.dumps({"a": "[" * 500 + '\\"{' * 100, "b": [[1]]}))
+    check_json_depth(path)                     # depth 3: the brackets are inside a string
+    path.write_text(json.dumps({"a": "x"}) [:-1] + ', "b": ' + "[" * 65 + "]" * 65 + "}")
+    with pytest.raises(LpvffError, match="nested 66 levels"):
+        check_json_depth(path)
+
+
+def _rigid_record(sign=1.0, q=None):
+    """A mass of 1.5 kg (velocity damping 0.1) moved 0.3 m by a minimum-jerk move between rests:
+    u is its exact force."""
+    t = np.arange(3001) * 1e-3
+    tau = np.clip((t - 0.5) / 2.0, 0, 1)
+    y = 0.2 + 0.3 * (10 * tau**3 - 15 * tau**4 + 6 * tau**5)
+    v = 0.3 / 2.0 * (30 * tau**2 - 60 * tau**3 + 30 * tau**4)
+    a = 0.3 / 4.0 * (60 * tau - 180 * tau**2 + 120 * tau**3)
+    u = 1.5 * a + 0.1 * v
+    if q is not None:
+        u = np.round(u / q) * q
+    return {"t": t, "r": y, "rho": y.copy(), "u": sign * u, "y": y + 1e-9 * np.sin(37 * t)}
+
+
+def test_opposite_signs_of_u_and_y_are_refused_naming_the_cause(tmp_path, capsys):
+    good, bad = tmp_path / "good.npz", tmp_path / "bad.npz"
+    save_record(good, _rigid_record())
+    save_record(bad, _rigid_record(-1.0))
+    out = tmp_path / "m.json"
+    assert main(["identify", str(good), "--json", str(out), "--quiet"]) == 0
+    mass = json.loads(out.read_text())["theta"]["acceleration"]
+    assert np.allclose(mass, 1.5, rtol=1e-3)             # the sign check passes a true mass
+    capsys.readouterr()
+    out.unlink()
+    assert main(["identify", str(bad), "--json", str(out), "--quiet"]) == 2
+    line = one_error_line(capsys.readouterr().err, "identify")
+    assert "the identified mass (term 'acceleration') is -1.5" in line
+    assert "u and y have opposite signs" in line and not out.exists()
+
+
+def test_coarse_dac_is_refused_with_strict(tmp_path, capsys):
+    path = tmp_path / "q.npz"
+    save_record(path, _rigid_record(q=0.01))             # a DAC with a 10 mN step
+    out = tmp_path / "m.json"
+    assert main(["identify", str(path), "--json", str(out), "--quiet", "--strict"]) == 2
+    line = one_error_line(capsys.readouterr().err, "identify")
+    assert "quantised to a step of 0.01 N" in line and "--strict" in line and not out.exists()
+    assert main(["identify", str(path), "--json", str(out), "--quiet"]) == 0
+    assert "rounding noise" in capsys.readouterr().err
+
+
+def test_identify_workers_zero_is_one_line(data_file, capsys):
+    assert main(["identify", str(data_file), "--workers", "0"]) == 2
+    assert "--workers must be at least 1" in one_error_line(capsys.readouterr().err, "identify")
