@@ -251,3 +251,103 @@ def _orders(derivative, d: int) -> tuple:
     if len(orders) != d or any(a < 0 for a in orders):
         raise ValueError(f"a derivative multi-index for {d} dimension(s) must be {d} non-negative ints, got {derivative!r}")
     return orders
+
+
+@dataclass(frozen=True)
+class TrigBasis:
+    """The features of the trig kernel (:class:`~lpvff.kernels.TrigKernel`): all products over the
+    ``dim`` dimensions of ``1, cos(k x_j), sin(k x_j)``, ``k = 1..order``; ``(2 order + 1)^dim`` of them.
+
+    Column m is the product of the 1-D factors ``codes[m, j]``: code 0 is the constant, ``2k - 1``
+    is ``cos(k x)``, ``2k`` is ``sin(k x)``.  Not windowed: the functions are periodic in every angle
+    and valid everywhere, which is what lets a trig term extrapolate beyond the data's poses.
+    Derivatives are exact: ``d^n/dx^n cos(k x) = k^n cos(k x + n pi/2)``, likewise for sin.
+    """
+
+    order: int
+    dim: int = 1
+
+    @property
+    def codes(self) -> np.ndarray:
+        """(M, dim) factor codes, the first dimension varying slowest."""
+        g = np.meshgrid(*[np.arange(2 * self.order + 1)] * self.dim, indexing="ij")
+        return np.stack([a.ravel() for a in g], axis=1)
+
+    @property
+    def orders(self) -> np.ndarray:
+        """(M, dim) order k of each factor (0 for the constant)."""
+        return (self.codes + 1) // 2
+
+    @property
+    def M(self) -> int:
+        return (2 * self.order + 1) ** self.dim
+
+    def _factors(self, x, n: int) -> np.ndarray:
+        """(N, 2 order + 1) values of the n-th derivatives of ``1, cos x, sin x, cos 2x, ...``."""
+        out = np.empty((x.size, 2 * self.order + 1))
+        out[:, 0] = 1.0 if n == 0 else 0.0
+        for k in range(1, self.order + 1):
+            out[:, 2 * k - 1] = k**n * np.cos(k * x + n * np.pi / 2)
+            out[:, 2 * k] = k**n * np.sin(k * x + n * np.pi / 2)
+        return out
+
+    def __call__(self, x, derivative=0) -> np.ndarray:
+        """Features (or their partial derivatives) at ``x``: (N,) for dim 1, else (N, dim); (N, M)."""
+        x = np.asarray(x, dtype=float)
+        if x.ndim <= 1 and self.dim == 1:
+            x = x.reshape(-1, 1)
+        if x.ndim != 2 or x.shape[1] != self.dim:
+            raise ValueError(f"points must have shape (N, {self.dim}), got {x.shape}")
+        orders = _orders(derivative, self.dim)
+        codes = self.codes
+        out = np.ones((x.shape[0], self.M))
+        for j in range(self.dim):
+            out *= self._factors(x[:, j], orders[j])[:, codes[:, j]]
+        return out
+
+
+@dataclass(frozen=True)
+class ConstantBasis:
+    """The one feature of a constant parameter (a part of a :class:`SumBasis`): 1, derivatives 0."""
+
+    dim: int = 1
+
+    M = 1
+
+    def __call__(self, x, derivative=0) -> np.ndarray:
+        x = np.asarray(x, dtype=float)
+        n = 1 if x.ndim == 0 else x.shape[0]
+        zero = any(_orders(derivative, self.dim))
+        return np.full((n, 1), 0.0 if zero else 1.0)
+
+
+@dataclass(frozen=True)
+class SumBasis:
+    """The features of a sum of kernels: the parts' bases side by side (part i in columns ``slices[i]``)."""
+
+    parts: tuple
+
+    def __post_init__(self):
+        object.__setattr__(self, "parts", tuple(self.parts))
+        dims = {int(getattr(p, "dim", 1)) for p in self.parts}
+        if not self.parts or len(dims) != 1:
+            raise ValueError("a sum basis needs parts of one and the same dimension")
+
+    @property
+    def dim(self) -> int:
+        return int(getattr(self.parts[0], "dim", 1))
+
+    @property
+    def M(self) -> int:
+        return int(sum(p.M for p in self.parts))
+
+    @property
+    def slices(self) -> list:
+        out, i = [], 0
+        for p in self.parts:
+            out.append(slice(i, i + p.M))
+            i += p.M
+        return out
+
+    def __call__(self, x, derivative=0) -> np.ndarray:
+        return np.hstack([p(x, derivative) for p in self.parts])

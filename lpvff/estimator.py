@@ -47,10 +47,10 @@ from scipy import linalg, optimize
 from scipy.linalg import lapack
 
 from . import functions
-from .basis import HilbertBasis, TensorHilbertBasis
+from .basis import ConstantBasis, HilbertBasis, SumBasis, TensorHilbertBasis, TrigBasis
 from .errors import SolverError
 from .functions import ParameterFunction
-from .kernels import ConstantKernel, Kernel, SquaredExponential
+from .kernels import ConstantKernel, Kernel, SquaredExponential, SumKernel, TrigKernel
 
 EXACT_MAX_N = 20000
 """Largest record the exact solver accepts (its Gram matrix alone is 8 N^2 bytes)."""
@@ -245,12 +245,63 @@ class WeightStatistics:
 
 
 def basis_for(rho, kernel, accuracy: float = 1.0):
-    """The reduced-rank basis of a stationary kernel on the data's rho: a Hilbert basis on an interval
-    for one scheduling variable, a tensor basis on a box (one length scale per dimension) for several."""
+    """The weight-space basis of a kernel on the data's rho.
+
+    A stationary kernel (SE) gets a reduced-rank basis: a Hilbert basis on an interval for one
+    scheduling variable, a tensor basis on a box (one length scale per dimension) for several.  A
+    finite-rank kernel gets its own features, exactly: :class:`~lpvff.basis.TrigBasis` for the trig
+    kernel, :class:`~lpvff.basis.ConstantBasis` for a constant part of a sum; a sum of kernels the
+    parts' bases side by side (:class:`~lpvff.basis.SumBasis`).
+    """
     rho = np.asarray(rho, dtype=float)
+    dim = 1 if rho.ndim == 1 else int(rho.shape[1])
+    if isinstance(kernel, SumKernel):
+        return SumBasis(tuple(basis_for(rho, p, accuracy) for p in kernel.parts))
+    if isinstance(kernel, ConstantKernel):
+        return ConstantBasis(dim)
+    if isinstance(kernel, TrigKernel):
+        if kernel.dim != dim:
+            raise ValueError(f"the trig kernel has {kernel.dim} dimension(s), rho has {dim}")
+        return TrigBasis(kernel.order, kernel.dim)
     if rho.ndim == 1:
         return HilbertBasis.for_data(rho, float(kernel.length_scale), accuracy=accuracy)
     return TensorHilbertBasis.for_data(rho, kernel.length_scales, accuracy=accuracy)
+
+
+def weight_prior(kernel, basis):
+    """Prior variances ``s`` (M,) of the weights of ``basis`` under ``kernel`` and ``ds/dtheta`` (M, n_theta).
+
+    A stationary kernel weighs a reduced-rank basis by its spectral density; the trig kernel its
+    features by their variances; a constant part its one feature by its variance; a sum of kernels
+    its parts' features by the parts' priors (``ds`` block-diagonal in the parts' hyperparameters).
+    """
+    if isinstance(kernel, SumKernel):
+        s, ds = np.zeros(basis.M), np.zeros((basis.M, len(kernel.theta)))
+        for part, pb, cols, th in zip(kernel.parts, basis.parts, basis.slices, kernel.part_slices()):
+            s[cols], ds[cols, th] = weight_prior(part, pb)
+        return s, ds
+    if isinstance(kernel, ConstantKernel):
+        return np.full(basis.M, kernel.variance), np.full((basis.M, 1), kernel.variance)
+    if isinstance(kernel, TrigKernel):
+        return kernel.feature_variances(basis, eval_gradient=True)
+    return kernel.spectral_density(basis.frequencies, eval_gradient=True)
+
+
+def _basis_suits(basis, kernel, rho_range, accuracy) -> bool:
+    """A reduced-rank basis suits the kernel's length scale(s) (exact bases always do)."""
+    if isinstance(kernel, SumKernel):
+        return all(_basis_suits(b, k, rho_range, accuracy) for b, k in zip(basis.parts, kernel.parts))
+    if not isinstance(kernel, SquaredExponential):
+        return True
+    rr = np.asarray(rho_range, dtype=float)
+    ell = kernel.length_scale if rr.ndim == 1 else kernel.length_scales
+    want = basis_for(rr, kernel, accuracy)
+    return bool(basis.adequate_for(rr, ell, accuracy) and basis.M <= 1.5 * want.M)
+
+
+def _finite_rank(kernel) -> bool:
+    """The kernel is a finite sum of known features (constant, trig, or sums of them): weight space is exact."""
+    return isinstance(kernel, ConstantKernel) or bool(getattr(kernel, "finite_rank", False))
 
 
 # ---------------------------------------------------------------------- the estimator
@@ -326,14 +377,14 @@ class KernelEstimator:
         if set(regressors) != set(self.kernels):
             raise ValueError(f"regressors {sorted(regressors)} do not match kernels {sorted(self.kernels)}")
         if self.solver == "exact" and N > EXACT_MAX_N and any(
-                not isinstance(k, ConstantKernel) for k in self.kernels.values()):
+                not _finite_rank(k) for k in self.kernels.values()):
             need = 8 * N**2 * 3 / 1e9
             raise SolverError(f"the exact solver needs O(N^2) memory (about {need:.0f} GB) and O(N^3) time "
                               f"for N={N}; it accepts N <= {EXACT_MAX_N}: use --solver scalable")
         if rho.ndim not in (1, 2) or w.shape != rho.shape[:1]:
             raise ValueError(f"w has shape {w.shape}, rho has shape {rho.shape}: one rho row per sample of w")
         if self.operator is not None:
-            if self.solver != "scalable" and any(not isinstance(k, ConstantKernel) for k in self.kernels.values()):
+            if self.solver != "scalable" and any(not _finite_rank(k) for k in self.kernels.values()):
                 raise ValueError("an operator on the data needs weight-space features: use solver='scalable'")
             w = self._operate(w[:, None])[:, 0]
         self.rho_, self.N_ = rho, w.size
@@ -368,7 +419,7 @@ class KernelEstimator:
             if isinstance(b.kernel, ConstantKernel):
                 b.columns, b.basis = slice(P, P + 1), None
                 P += 1
-            elif self.solver == "scalable":
+            elif self.solver == "scalable" or _finite_rank(b.kernel):
                 if not b.kernel.stationary:
                     raise ValueError(f"the scalable solver needs a stationary kernel for term {b.name}")
                 b.basis = basis_for(self.rho_, b.kernel, self.accuracy)
@@ -471,9 +522,7 @@ class KernelEstimator:
                     s[b.columns] = k.variance
                     ds[b.columns, i] = k.variance
                 else:
-                    S, dS = k.spectral_density(b.basis.frequencies, eval_gradient=True)
-                    s[b.columns] = S
-                    ds[b.columns, i:i + n] = dS
+                    s[b.columns], ds[b.columns, i:i + n] = weight_prior(k, b.basis)
             i += n
         return s, ds
 
@@ -686,15 +735,8 @@ class KernelEstimator:
 
     def _basis_adequate(self):
         """The basis suits the tuned length scale: wide and rich enough, and not needlessly large."""
-        rr = np.asarray(self.rho_range_, dtype=float)
-        for b in self.blocks:
-            if b.basis is None:
-                continue
-            ell = b.kernel.length_scale if rr.ndim == 1 else b.kernel.length_scales
-            want = basis_for(rr, b.kernel, self.accuracy)
-            if not b.basis.adequate_for(rr, ell, self.accuracy) or b.basis.M > 1.5 * want.M:
-                return False
-        return True
+        return all(_basis_suits(b.basis, b.kernel, self.rho_range_, self.accuracy)
+                   for b in self.blocks if b.basis is not None)
 
     def _optimize(self, theta0, restarts=None, maxiter=15000):
         bounds = self._bounds()
@@ -765,23 +807,54 @@ class KernelEstimator:
                 return b
         raise KeyError(f"unknown term {name!r}; terms are {[b.name for b in self.blocks]}")
 
-    def predict(self, name: str, rho_star, derivative: int = 0, return_std: bool = False):
-        """Posterior mean (and standard deviation) of ``d^derivative theta_name / d rho^derivative``."""
+    def feature_matrix(self, name: str, rho_star, derivative=0, part=None) -> np.ndarray:
+        """``F`` (n*, P) with ``F @ weight_mean_`` the posterior mean of ``d^derivative theta_name`` at
+        ``rho_star`` in physical units (weight-space terms): the term's features in its columns, scaled.
+
+        ``part`` (a sum kernel's part: its position or label, ``"trig"``, ``"se"``, ...) keeps only that
+        part's columns.  The rows of several terms add: ``F`` of a sum of parameters is the sum of their
+        ``F`` (``Identification.theta_sum``), and its band is ``sqrt(diag(F weight_cov_ F^T))``.
+        """
+        b = self._block(name)
+        if b.function_space:
+            raise ValueError(f"term {name!r} is fitted in function space (exact solver): it has no weights")
+        rho_star = np.atleast_1d(np.asarray(rho_star, dtype=float))
+        F = np.zeros((rho_star.shape[0], self.P_))
+        if b.basis is None:
+            F[:, b.columns] = 0.0 if np.any(derivative) else 1.0
+        else:
+            F[:, b.columns] = b.basis(rho_star, derivative)
+        if part is not None:
+            if not isinstance(b.kernel, SumKernel):
+                raise ValueError(f"term {name!r} has no parts: its kernel is not a sum")
+            keep = b.basis.slices[b.kernel.part_index(part)]
+            cols = np.arange(b.columns.start, b.columns.stop)
+            drop = np.ones(cols.size, bool)
+            drop[keep] = False
+            F[:, cols[drop]] = 0.0
+        return F * (self.w_scale_ / b.scale)
+
+    def predict(self, name: str, rho_star, derivative: int = 0, return_std: bool = False, part=None):
+        """Posterior mean (and standard deviation) of ``d^derivative theta_name / d rho^derivative``.
+
+        ``part``: for a sum kernel, the posterior of one of its parts (position or label) alone.
+        """
         b = self._block(name)
         rho_star = np.atleast_1d(np.asarray(rho_star, dtype=float))
         unit = self.w_scale_ / b.scale
         if not b.function_space:
-            if b.basis is None:
-                F = np.full((rho_star.shape[0], 1), 0.0 if np.any(derivative) else 1.0)
-            else:
-                F = b.basis(rho_star, derivative)
+            F = self.feature_matrix(name, rho_star, derivative, part)[:, b.columns]
             m = F @ self.weight_mean_[b.columns]
             if not return_std:
-                return m * unit
+                return m
             C = self.weight_cov_[b.columns, b.columns]
             var = np.einsum("ij,jk,ik->i", F, C, F)
-            return m * unit, np.sqrt(np.maximum(var, 0)) * unit
+            return m, np.sqrt(np.maximum(var, 0))
         k = b.kernel
+        if part is not None:
+            if not isinstance(k, SumKernel):
+                raise ValueError(f"term {name!r} has no parts: its kernel is not a sum")
+            k = k.parts[k.part_index(part)]
         Ks = k(rho_star, self.rho_, dx=derivative)            # (n*, N)
         m = Ks @ (b.regressor * self.alpha_)
         if not return_std:
@@ -845,7 +918,7 @@ class KernelEstimator:
         for b in self.blocks:
             unit = (self.w_scale_ / b.scale) ** 2
             for h in b.kernel.hyperparameters:
-                val = h.value * unit if h.name == "variance" else h.value
+                val = h.value * unit if h.name == "variance" or h.name.endswith("_variance") else h.value
                 out[f"{b.name}_{h.name}"] = float(val)
             if b.basis is not None:
                 out[f"{b.name}_basis_functions"] = int(b.basis.M)

@@ -5,7 +5,8 @@ The kernel estimator's posterior mean of a parameter is one of four shapes, each
 (the chain rule of ``u_ff = d^n/dt^n w_ff`` needs them) and writes itself to plain JSON:
 
 ``Constant``      ``theta(rho) = c``  (the all-ones kernel).
-``BasisExpansion`` ``theta(rho) = sum_j a_j b_j(rho)``  (reduced-rank solver: Hilbert basis weights).
+``BasisExpansion`` ``theta(rho) = sum_j a_j b_j(rho)``  (weight space: Hilbert basis weights, the trig
+                  kernel's Fourier features, or the parts of a sum of kernels side by side).
 ``Representer``   ``theta(rho) = sum_n c_n k(rho, rho_n)``  (exact solver, representer theorem, eq. 16).
 ``Mixture``       ``theta(rho) = sum_k p_k theta_k(rho)``  (a length scale integrated out).
 
@@ -19,9 +20,9 @@ from typing import Sequence
 
 import numpy as np
 
-from .basis import HilbertBasis, TensorHilbertBasis
+from .basis import ConstantBasis, HilbertBasis, SumBasis, TensorHilbertBasis, TrigBasis
 from .errors import LpvffError
-from .kernels import SquaredExponential
+from .kernels import MAX_TRIG_FEATURES, MAX_TRIG_ORDER, ConstantKernel, SquaredExponential, SumKernel, TrigKernel
 
 MAX_ARRAY = 2_000_000
 """Largest array a model file may hold (numbers); a larger one is refused, not allocated."""
@@ -246,6 +247,12 @@ def basis_to_dict(basis) -> dict:
     if isinstance(basis, TensorHilbertBasis):
         return {"type": "tensor_hilbert", "centers": list(basis.centers), "half_widths": list(basis.half_widths),
                 "indices": np.asarray(basis.indices).tolist()}
+    if isinstance(basis, TrigBasis):
+        return {"type": "trig", "order": int(basis.order), "dim": int(basis.dim)}
+    if isinstance(basis, ConstantBasis):
+        return {"type": "constant", "dim": int(basis.dim)}
+    if isinstance(basis, SumBasis):
+        return {"type": "sum", "parts": [basis_to_dict(p) for p in basis.parts]}
     raise LpvffError(f"cannot write a basis of type {type(basis).__name__}")
 
 
@@ -254,6 +261,13 @@ def kernel_to_dict(kernel) -> dict:
         ell = np.atleast_1d(np.asarray(kernel.length_scale, dtype=float))
         return {"type": "se", "variance": float(kernel.variance),
                 "length_scale": ell.tolist() if ell.size > 1 else float(ell[0])}
+    if isinstance(kernel, TrigKernel):
+        return {"type": "trig", "order": int(kernel.order), "dim": int(kernel.dim),
+                "variance": float(kernel.variance), "ratios": kernel.ratios.tolist()}
+    if isinstance(kernel, ConstantKernel):
+        return {"type": "constant", "variance": float(kernel.variance)}
+    if isinstance(kernel, SumKernel):
+        return {"type": "sum", "parts": [kernel_to_dict(p) for p in kernel.parts]}
     raise LpvffError(f"cannot write a kernel of type {type(kernel).__name__}")
 
 
@@ -310,8 +324,46 @@ def basis_from_dict(d, where="basis"):
     return from_dict(d, where)
 
 
+def _trig_size(d, where):
+    order = _number(d, "order", where, integer=True)
+    dim = _number(d, "dim", where, integer=True)
+    if order > MAX_TRIG_ORDER or dim > 6 or (2 * order + 1) ** dim > MAX_TRIG_FEATURES:
+        raise LpvffError(f"{where}: a trig basis of order {order} in {dim} dimension(s) is larger than a model "
+                         f"file may hold (order <= {MAX_TRIG_ORDER}, at most {MAX_TRIG_FEATURES} features)")
+    return order, dim
+
+
+def _parts(d, where):
+    parts = d.get("parts")
+    if not isinstance(parts, list) or not 1 <= len(parts) <= 8:
+        raise LpvffError(f"{where}.parts: expected a list of 1 to 8 parts")
+    if any(_kind(p, f"{where}.parts[{i}]") == "sum" for i, p in enumerate(parts)):
+        raise LpvffError(f"{where}.parts: a part of a sum cannot itself be a sum")
+    return parts
+
+
+def _sum_basis_from_dict(d, where):
+    parts = tuple(basis_from_dict(p, f"{where}.parts[{i}]") for i, p in enumerate(_parts(d, where)))
+    if len({int(getattr(p, "dim", 1)) for p in parts}) != 1:
+        raise LpvffError(f"{where}.parts: the parts depend on different numbers of scheduling variables")
+    return SumBasis(parts)
+
+
 def kernel_from_dict(d, where="kernel"):
     kind = _kind(d, where)
+    if kind == "trig":
+        order, dim = _trig_size(d, where)
+        var = _number(d, "variance", where, positive=True)
+        r = _array(d, "ratios", where)
+        if r.shape != (dim, order) or not np.all(r > 0):
+            raise LpvffError(f"{where}.ratios: expected {dim} rows of {order} positive numbers")
+        return TrigKernel(order, dim, var, r, (var, var), (float(r.min()), float(r.max())))
+    if kind == "constant":
+        var = _number(d, "variance", where, positive=True)
+        return ConstantKernel(var, (var, var))
+    if kind == "sum":
+        parts = [kernel_from_dict(p, f"{where}.parts[{i}]") for i, p in enumerate(_parts(d, where))]
+        return SumKernel(parts)
     if kind != "se":
         raise LpvffError(f"{where}: unknown kernel type {kind!r}")
     var = _number(d, "variance", where, positive=True)
@@ -338,7 +390,10 @@ def _tensor_from_dict(d, where):
     return TensorHilbertBasis(tuple(c), tuple(h), idx.astype(int))
 
 
-_BASIS_READERS: dict = {"tensor_hilbert": _tensor_from_dict}
+_BASIS_READERS: dict = {"tensor_hilbert": _tensor_from_dict,
+                        "trig": lambda d, where: TrigBasis(*_trig_size(d, where)),
+                        "constant": lambda d, where: ConstantBasis(_number(d, "dim", where, integer=True)),
+                        "sum": _sum_basis_from_dict}
 """Readers of further basis types (``type`` -> ``reader(dict, where)``)."""
 
 

@@ -40,7 +40,7 @@ from .errors import DataError, LpvffError
 from .basis import HilbertBasis
 from .estimator import KernelEstimator, LengthScaleMixture, integrate_length_scale
 from .feedforward import section52
-from .kernels import ConstantKernel, SquaredExponential
+from .kernels import ConstantKernel, SquaredExponential, SumKernel, TrigKernel
 from .model import FRICTION, NOISE_MODELS, FeedforwardModel, ModelSpec, nfold_integral, regressors as model_regressors
 
 METHODS = ("lowpass", "raw", "filtered_output")
@@ -80,19 +80,24 @@ def default_kernels(rho, spec: ModelSpec | None = None) -> dict:
     spec = spec or ModelSpec.paper()
     rho = np.asarray(rho, dtype=float)
     span = np.ptp(rho, axis=0)
+
+    def prior(kind, term):
+        if kind == "constant":
+            return ConstantKernel(1e-2 if term.order == -1 else 1.0, (1e-14, 1e6))
+        if kind == "trig":      # Fourier features in rad: the variance of the constant, ratios of the orders
+            return TrigKernel(term.trig_order, 1 if rho.ndim == 1 else rho.shape[1], 1e-2, 1e-1,
+                              (1e-16, 1e4), (1e-10, 1e6))
+        if rho.ndim == 1:
+            s = float(span)
+            return SquaredExponential(1e-6, s / 2, (1e-16, 1e4), (s / 50, 20 * s))
+        s = np.where(span > 0, span, 1.0)
+        return SquaredExponential(1e-6, s / 2, (1e-16, 1e4), (float(s.min()) / 50, 20 * float(s.max())))
+
     out = {}
     for term in spec.terms:
         for col in term.columns:
-            if term.kernel == "constant":
-                out[col] = ConstantKernel(1e-2 if term.order == -1 else 1.0, (1e-14, 1e6))
-            else:
-                if rho.ndim == 1:
-                    s = float(span)
-                    out[col] = SquaredExponential(1e-6, s / 2, (1e-16, 1e4), (s / 50, 20 * s))
-                else:
-                    s = np.where(span > 0, span, 1.0)
-                    out[col] = SquaredExponential(1e-6, s / 2, (1e-16, 1e4),
-                                                  (float(s.min()) / 50, 20 * float(s.max())))
+            parts = [prior(kind, term) for kind in term.kernels]
+            out[col] = parts[0] if len(parts) == 1 else SumKernel(parts)
     return out
 
 
@@ -145,19 +150,23 @@ class Identification:
         term ``g(rho)``: ``J = J0 + g``) the band of the sum needs the joint posterior: the terms are
         correlated (the data fix ``J0 + g`` along the trajectories far better than either part), so
         the standard deviations of the parts do not add up to that of the sum.  Weight-space fits only
-        (the scalable solver or constant kernels), without a length-scale mixture.
+        (the scalable solver or constant or trig kernels), without a length-scale mixture.  An entry
+        ``(name, part)`` of ``names`` is one part of a sum kernel (``part`` its label, ``"trig"``,
+        ``"se"``, ..., or position): ``theta_sum([("inertia", "trig")], rho)`` is the trig part alone.
         """
         est = self.estimator
         if self.mixture is not None or not est.all_weights_:
             raise LpvffError("theta_sum needs a weight-space fit without a length-scale mixture")
         rho = np.asarray(rho, dtype=float)
         F = np.zeros((rho.shape[0], est.P_))
-        for name in names:
-            block = next((b for b in est.blocks if b.name == name), None)
-            if block is None:
+        for entry in names:
+            name, part = (entry, None) if isinstance(entry, str) else entry
+            if not any(b.name == name for b in est.blocks):
                 raise LpvffError(f"the model has no parameter {name!r}")
-            unit = est.w_scale_ / block.scale
-            F[:, block.columns] += unit * (np.ones((rho.shape[0], 1)) if block.basis is None else block.basis(rho))
+            try:
+                F += est.feature_matrix(name, rho, part=part)
+            except ValueError as exc:
+                raise LpvffError(str(exc)) from None
         mean = F @ est.weight_mean_
         if not return_std:
             return mean
@@ -702,7 +711,7 @@ def to_json(ident: Identification, n: int | None = None) -> dict:
     # length-scale grid); say so when a cap, not the data, set its size
     caps = {}
     for b in est.blocks:
-        if b.basis is not None:
+        if b.basis is not None and isinstance(b.kernel, SquaredExponential):
             rr = np.asarray(est.rho_range_, dtype=float) if est.rho_range_ is not None else None
             want = None
             if rr is not None:

@@ -312,3 +312,202 @@ class SquaredExponential(Kernel):
             ls = ", ".join(f"{v:.4g}" for v in self.length_scale)
             return f"SquaredExponential(variance={self.variance:.4g}, length_scale=[{ls}])"
         return f"SquaredExponential(variance={self.variance:.4g}, length_scale={self.length_scale:.4g})"
+
+
+def _trig_derivative(k: int, delta, n: int) -> np.ndarray:
+    """``d^n/dt^n cos(t)`` at ``t = k delta``, times ``k^n``: the n-th derivative of ``cos(k delta)`` in delta."""
+    phase = k * delta + n * np.pi / 2
+    return k**n * np.cos(phase)
+
+
+class TrigKernel(Kernel):
+    """A finite Fourier basis in every dimension of rho (angles in rad), as a kernel.
+
+    The features are all products over the d dimensions of ``1, cos(k rho_j), sin(k rho_j)``,
+    ``k = 1..order``: ``(2 order + 1)^d`` of them.  Their weights are independent Gaussians; the
+    weight of a product has the variance ``sigma^2 prod_j v_{j, k_j}`` (``v_{j, 0} = 1``: the
+    constant factor).  Since ``cos(kx) cos(ky) + sin(kx) sin(ky) = cos(k (x - y))`` the kernel is
+
+        k(rho, rho') = sigma^2 prod_j (1 + sum_k v_{jk} cos(k (rho_j - rho'_j))),
+
+    stationary and of finite rank.  Hyperparameters (``theta`` their logs): ``variance``
+    (sigma^2, the prior variance of the constant feature, normalised units), then
+    ``ratio_<j>_<k>``: the relative variance of order k in dimension j (one per order and
+    dimension, ``j`` and ``k`` from 1).  The estimator fits it in weight space (the features and
+    :meth:`feature_variances`), exactly, with any solver.
+    """
+
+    stationary = True
+    finite_rank = True
+
+    def __init__(self, order: int = 2, dim: int = 1, variance: float = 1.0, ratios=None,
+                 variance_bounds=(1e-12, 1e12), ratio_bounds=(1e-8, 1e4)):
+        if isinstance(order, bool) or int(order) != order or not 1 <= int(order) <= MAX_TRIG_ORDER:
+            raise ValueError(f"the trig kernel's order must be an integer from 1 to {MAX_TRIG_ORDER}, got {order!r}")
+        if isinstance(dim, bool) or int(dim) != dim or int(dim) < 1:
+            raise ValueError(f"the trig kernel needs a positive number of dimensions, got {dim!r}")
+        self.order, self.dim = int(order), int(dim)
+        if (2 * self.order + 1) ** self.dim > MAX_TRIG_FEATURES:
+            raise ValueError(f"a trig kernel of order {self.order} in {self.dim} dimensions has "
+                             f"{(2 * self.order + 1) ** self.dim} features, more than {MAX_TRIG_FEATURES}")
+        r = np.ones((self.dim, self.order)) if ratios is None else np.asarray(ratios, dtype=float)
+        r = np.broadcast_to(r, (self.dim, self.order)).astype(float)
+        self.variance = float(variance)
+        self.ratios = r.copy()
+        self.variance_bounds = tuple(variance_bounds)
+        self.ratio_bounds = tuple(ratio_bounds)
+        hp = [Hyperparameter("variance", self.variance, self.variance_bounds)]
+        for j in range(self.dim):
+            for k in range(self.order):
+                hp.append(Hyperparameter(f"ratio_{j + 1}_{k + 1}", float(r[j, k]), self.ratio_bounds))
+        self.hyperparameters = tuple(hp)
+
+    @property
+    def input_dim(self) -> int:
+        return self.dim
+
+    def clone_with_theta(self, theta):
+        theta = np.asarray(theta, dtype=float)
+        return TrigKernel(self.order, self.dim, float(np.exp(theta[0])),
+                          np.exp(theta[1:]).reshape(self.dim, self.order), self.variance_bounds, self.ratio_bounds)
+
+    def feature_variances(self, basis, eval_gradient=False):
+        """Prior variances ``s`` (M,) of the weights of ``basis`` (a :class:`~lpvff.basis.TrigBasis`
+        of this order and dimension) and ``ds/dtheta`` (M, n_theta)."""
+        if getattr(basis, "order", None) != self.order or basis.dim != self.dim:
+            raise ValueError(f"a trig basis of order {self.order} in {self.dim} dimension(s) is needed")
+        freq = basis.orders                       # (M, d): the order k_j of each factor (0: the constant)
+        s = np.full(freq.shape[0], self.variance)
+        for j in range(self.dim):
+            has = freq[:, j] > 0
+            s[has] *= self.ratios[j, freq[has, j] - 1]
+        if not eval_gradient:
+            return s
+        ds = np.zeros((s.size, len(self.hyperparameters)))
+        ds[:, 0] = s
+        for j in range(self.dim):
+            for k in range(1, self.order + 1):
+                ds[:, 1 + j * self.order + (k - 1)] = s * (freq[:, j] == k)
+        return s, ds
+
+    def __call__(self, X, Y=None, eval_gradient=False, dx=0, dy=0):
+        """``d^dx/dX^dx d^dy/dY^dy k(X, Y)`` (per dimension ``d^a_x d^b_y cos(k(x - y)) = (-1)^b
+        k^(a+b) cos^(a+b)(k (x - y))``), and its gradient in the log hyperparameters."""
+        X = _as_points(X, self.dim)
+        Y = X if Y is None else _as_points(Y, self.dim)
+        a, b = multi_index(dx, self.dim), multi_index(dy, self.dim)
+        factors, parts = [], []                 # parts[j][k]: the order-k term of factor j (k = 0..K)
+        for j in range(self.dim):
+            delta = X[:, j, None] - Y[None, :, j]
+            n = a[j] + b[j]
+            terms = [np.full(delta.shape, 1.0 if n == 0 else 0.0)]
+            for k in range(1, self.order + 1):
+                terms.append((-1) ** b[j] * _trig_derivative(k, delta, n))
+            parts.append(terms)
+            factors.append(terms[0] + sum(self.ratios[j, k - 1] * terms[k] for k in range(1, self.order + 1)))
+        K = self.variance * np.prod(factors, axis=0)
+        if not eval_gradient:
+            return K
+        grads = [K]
+        for j in range(self.dim):
+            others = [factors[i] for i in range(self.dim) if i != j]
+            rest = self.variance * (np.prod(others, axis=0) if others else 1.0)
+            for k in range(1, self.order + 1):
+                grads.append(rest * self.ratios[j, k - 1] * parts[j][k])
+        return K, np.stack(grads, axis=-1)
+
+    def diag(self, X, d=0):
+        """Prior variance of a derivative: ``sigma^2 prod_j (1 [a_j = 0] + sum_k v_jk k^(2 a_j))``."""
+        X = _as_points(X, self.dim)
+        a = multi_index(d, self.dim)
+        v = self.variance
+        for j in range(self.dim):
+            ks = np.arange(1, self.order + 1)
+            v *= (1.0 if a[j] == 0 else 0.0) + float(np.sum(self.ratios[j] * ks ** (2 * a[j])))
+        return np.full(X.shape[0], v)
+
+    def __repr__(self):
+        r = ", ".join(f"{v:.3g}" for v in self.ratios.ravel())
+        return f"TrigKernel(order={self.order}, dim={self.dim}, variance={self.variance:.4g}, ratios=[{r}])"
+
+
+MAX_TRIG_ORDER = 12
+"""Highest order of the trig kernel."""
+
+MAX_TRIG_FEATURES = 4096
+"""Most features (``(2 order + 1)^d``) a trig kernel may have (the weight-space solver's P x P algebra)."""
+
+
+class SumKernel(Kernel):
+    """``k = k_1 + k_2 + ...``: the parameter is the sum of independent functions, one per part.
+
+    Hyperparameters are the parts', in order, named ``<label>_<name>`` with ``label`` the part's
+    kind (``constant``, ``se``, ``trig``; with a number appended when a kind repeats); ``theta``
+    and ``bounds`` concatenate the parts', and the gradient of a part's hyperparameter is that
+    part's.  In weight space (:class:`~lpvff.basis.SumBasis`) the features are the parts' side
+    by side, with the parts' prior variances, so the marginal likelihood tunes all together.
+    """
+
+    def __init__(self, parts):
+        parts = tuple(parts)
+        if len(parts) < 1:
+            raise ValueError("a sum kernel needs at least one part")
+        if any(isinstance(p, SumKernel) or not isinstance(p, Kernel) for p in parts):
+            raise ValueError("the parts of a sum kernel must be kernels that are not sums")
+        self.parts = parts
+        kinds = [kernel_kind(p) for p in parts]
+        self.labels = tuple(k if kinds.count(k) == 1 else f"{k}{kinds[:i + 1].count(k)}"
+                            for i, k in enumerate(kinds))
+        self.hyperparameters = tuple(Hyperparameter(f"{lab}_{h.name}", h.value, h.bounds)
+                                     for lab, p in zip(self.labels, parts) for h in p.hyperparameters)
+        self.stationary = all(p.stationary for p in parts)
+        self.finite_rank = all(getattr(p, "finite_rank", False) or isinstance(p, ConstantKernel) for p in parts)
+
+    @property
+    def input_dim(self):
+        dims = {getattr(p, "input_dim", None) for p in self.parts} - {None}
+        return dims.pop() if len(dims) == 1 else None
+
+    def part_slices(self) -> list:
+        """The slice of ``theta`` that belongs to each part."""
+        out, i = [], 0
+        for p in self.parts:
+            n = len(p.hyperparameters)
+            out.append(slice(i, i + n))
+            i += n
+        return out
+
+    def part_index(self, part) -> int:
+        """A part given by its position or its label (``"trig"``, ``"se"``, ...)."""
+        if isinstance(part, (int, np.integer)) and not isinstance(part, bool):
+            if not 0 <= int(part) < len(self.parts):
+                raise ValueError(f"part {part} of a sum of {len(self.parts)} kernels")
+            return int(part)
+        if part in self.labels:
+            return self.labels.index(part)
+        raise ValueError(f"no part {part!r} in this sum kernel (parts: {', '.join(self.labels)})")
+
+    def clone_with_theta(self, theta):
+        theta = np.asarray(theta, dtype=float)
+        return SumKernel([p.clone_with_theta(theta[s]) for p, s in zip(self.parts, self.part_slices())])
+
+    def __call__(self, X, Y=None, eval_gradient=False, dx=0, dy=0):
+        out = [p(X, Y, eval_gradient=eval_gradient, dx=dx, dy=dy) for p in self.parts]
+        if not eval_gradient:
+            return sum(out)
+        return sum(K for K, _ in out), np.concatenate([g for _, g in out], axis=-1)
+
+    def diag(self, X, d=0):
+        return sum(p.diag(X, d) for p in self.parts)
+
+    def __repr__(self):
+        return " + ".join(repr(p) for p in self.parts)
+
+
+def kernel_kind(kernel) -> str:
+    """The spec's name of a kernel: ``constant``, ``se``, ``trig`` (``sum`` for a :class:`SumKernel`)."""
+    for cls, name in ((ConstantKernel, "constant"), (SquaredExponential, "se"), (TrigKernel, "trig"),
+                      (SumKernel, "sum")):
+        if isinstance(kernel, cls):
+            return name
+    return type(kernel).__name__

@@ -44,15 +44,18 @@ from scipy.interpolate import CubicSpline
 from . import functions, signals
 from .errors import LpvffError
 from .functions import ParameterFunction
+from .kernels import MAX_TRIG_ORDER
 
 DERIVATIVES = {"integral": -1, "position": 0, "velocity": 1, "acceleration": 2}
 """Regressors that are derivatives of x (order -1 is the integral)."""
 FORCES = ("coulomb", "offset", "cogging", "viscous_positive", "coulomb_positive", "legendre")
 """Regressors that are forces entered in w as their n-fold integral."""
-KERNELS = ("constant", "se", "polynomial")
+KERNELS = ("constant", "se", "trig", "polynomial")
+SUMMABLE = ("constant", "se", "trig")
+"""Kernels a list (a sum of kernels) may hold."""
 NOISE_MODELS = ("w", "increments")
 FRICTION = ("coulomb", "coulomb_positive", "viscous_positive")
-TERM_KEYS = {"name", "regressor", "kernel", "period", "smoothing", "degree", "center", "scale"}
+TERM_KEYS = {"name", "regressor", "kernel", "period", "smoothing", "degree", "center", "scale", "order"}
 MODEL_FORMAT = "lpvff-model"
 MODEL_VERSION = 1
 MAX_MODEL_BYTES = 50_000_000
@@ -71,6 +74,7 @@ class Term:
     degree: int = 0                      # legendre
     center: float = 0.0                  # legendre
     scale: float = 1.0                   # legendre
+    kernel_order: int | None = None      # trig: the spec's "order" (None: the default, 2)
 
     def __post_init__(self):
         where = f"term '{self.name}'"
@@ -79,8 +83,27 @@ class Term:
         if self.regressor not in DERIVATIVES and self.regressor not in FORCES:
             raise LpvffError(f"{where}: unknown regressor {self.regressor!r} "
                              f"(known: {', '.join([*DERIVATIVES, *FORCES])})")
-        if self.kernel not in KERNELS:
+        if isinstance(self.kernel, (list, tuple)):
+            kinds = tuple(self.kernel)
+            if not kinds:
+                raise LpvffError(f"{where}: an empty kernel list (a sum needs at least one of "
+                                 f"{', '.join(SUMMABLE)})")
+            bad = [k for k in kinds if k not in SUMMABLE]
+            if bad:
+                raise LpvffError(f"{where}: unknown kernel {bad[0]!r} in the sum (a sum may hold "
+                                 f"{', '.join(SUMMABLE)})")
+            object.__setattr__(self, "kernel", kinds[0] if len(kinds) == 1 else kinds)
+        elif self.kernel not in KERNELS:
             raise LpvffError(f"{where}: unknown kernel {self.kernel!r} (known: {', '.join(KERNELS)})")
+        if self.kernel_order is not None:
+            if "trig" not in self.kernels:
+                raise LpvffError(f"{where}: 'order' belongs to the trig kernel, and the term's kernel is "
+                                 f"{self.kernel!r}")
+            if isinstance(self.kernel_order, bool) or self.kernel_order != int(self.kernel_order) or \
+                    not 1 <= int(self.kernel_order) <= MAX_TRIG_ORDER:
+                raise LpvffError(f"{where}: the trig kernel's order must be an integer from 1 to "
+                                 f"{MAX_TRIG_ORDER}, got {self.kernel_order!r}")
+            object.__setattr__(self, "kernel_order", int(self.kernel_order))
         if self.regressor == "cogging":
             if self.period is None:
                 raise LpvffError(f"{where}: the cogging regressor needs a 'period' [m]")
@@ -94,6 +117,16 @@ class Term:
             raise LpvffError(f"{where}: scale must be positive")
         if not (np.isfinite(self.smoothing) and self.smoothing >= 0):
             raise LpvffError(f"{where}: smoothing must be a non-negative number")
+
+    @property
+    def kernels(self) -> tuple[str, ...]:
+        """The kernel's parts: one name, or the names of a sum."""
+        return self.kernel if isinstance(self.kernel, tuple) else (self.kernel,)
+
+    @property
+    def trig_order(self) -> int:
+        """The trig kernel's order (``"order"``; default 2)."""
+        return 2 if self.kernel_order is None else int(self.kernel_order)
 
     @property
     def columns(self) -> tuple[str, ...]:
@@ -110,7 +143,10 @@ class Term:
         return DERIVATIVES.get(self.regressor)
 
     def to_dict(self) -> dict:
-        d = {"name": self.name, "regressor": self.regressor, "kernel": self.kernel}
+        d = {"name": self.name, "regressor": self.regressor,
+             "kernel": list(self.kernel) if isinstance(self.kernel, tuple) else self.kernel}
+        if "trig" in self.kernels:
+            d["order"] = self.trig_order
         if self.regressor == "cogging":
             d["period"] = float(self.period)
         if self.regressor == "coulomb" and self.smoothing > 0:
@@ -132,8 +168,17 @@ class Term:
             if not isinstance(d[key], str):
                 raise LpvffError(f"{where}.{key}: expected a string")
         kw = {"name": d["name"], "regressor": d["regressor"], "kernel": d.get("kernel", "constant")}
-        if not isinstance(kw["kernel"], str):
-            raise LpvffError(f"{where}.kernel: expected a string")
+        if isinstance(kw["kernel"], list):
+            if not all(isinstance(k, str) for k in kw["kernel"]):
+                raise LpvffError(f"{where}.kernel: a sum of kernels is a list of kernel names (strings)")
+            kw["kernel"] = tuple(kw["kernel"])
+        elif not isinstance(kw["kernel"], str):
+            raise LpvffError(f"{where}.kernel: expected a kernel name or a list of them")
+        if "order" in d:
+            v = d["order"]
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not np.isfinite(v):
+                raise LpvffError(f"{where}.order: expected an integer, got {v!r}")
+            kw["kernel_order"] = v
         for key in ("period", "smoothing", "center", "scale", "degree"):
             if key in d:
                 v = d[key]
