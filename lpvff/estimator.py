@@ -420,7 +420,7 @@ class KernelEstimator:
                 b.columns, b.basis = slice(P, P + 1), None
                 P += 1
             elif self.solver == "scalable" or _finite_rank(b.kernel):
-                if not b.kernel.stationary:
+                if not b.kernel.stationary and not _finite_rank(b.kernel):
                     raise ValueError(f"the scalable solver needs a stationary kernel for term {b.name}")
                 b.basis = basis_for(self.rho_, b.kernel, self.accuracy)
                 b.columns = slice(P, P + b.basis.M)
@@ -918,7 +918,7 @@ class KernelEstimator:
         for b in self.blocks:
             unit = (self.w_scale_ / b.scale) ** 2
             for h in b.kernel.hyperparameters:
-                val = h.value * unit if h.name == "variance" or h.name.endswith("_variance") else h.value
+                val = h.value * unit if "variance" in h.name.split("_") else h.value
                 out[f"{b.name}_{h.name}"] = float(val)
             if b.basis is not None:
                 out[f"{b.name}_basis_functions"] = int(b.basis.M)

@@ -263,7 +263,7 @@ def kernel_to_dict(kernel) -> dict:
                 "length_scale": ell.tolist() if ell.size > 1 else float(ell[0])}
     if isinstance(kernel, TrigKernel):
         return {"type": "trig", "order": int(kernel.order), "dim": int(kernel.dim),
-                "variance": float(kernel.variance), "ratios": kernel.ratios.tolist()}
+                "feature_variances": kernel.weights_variance.tolist()}
     if isinstance(kernel, ConstantKernel):
         return {"type": "constant", "variance": float(kernel.variance)}
     if isinstance(kernel, SumKernel):
@@ -353,11 +353,10 @@ def kernel_from_dict(d, where="kernel"):
     kind = _kind(d, where)
     if kind == "trig":
         order, dim = _trig_size(d, where)
-        var = _number(d, "variance", where, positive=True)
-        r = _array(d, "ratios", where)
-        if r.shape != (dim, order) or not np.all(r > 0):
-            raise LpvffError(f"{where}.ratios: expected {dim} rows of {order} positive numbers")
-        return TrigKernel(order, dim, var, r, (var, var), (float(r.min()), float(r.max())))
+        v = _array(d, "feature_variances", where)
+        if v.shape != ((2 * order + 1) ** dim,) or not np.all(v > 0):
+            raise LpvffError(f"{where}.feature_variances: expected {(2 * order + 1) ** dim} positive numbers")
+        return TrigKernel(order, dim, v, None, (float(v.min()), float(v.max())), prior="features")
     if kind == "constant":
         var = _number(d, "variance", where, positive=True)
         return ConstantKernel(var, (var, var))

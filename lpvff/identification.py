@@ -85,8 +85,10 @@ def default_kernels(rho, spec: ModelSpec | None = None) -> dict:
         if kind == "constant":
             return ConstantKernel(1e-2 if term.order == -1 else 1.0, (1e-14, 1e6))
         if kind == "trig":      # Fourier features in rad: the variance of the constant, ratios of the orders
-            return TrigKernel(term.trig_order, 1 if rho.ndim == 1 else rho.shape[1], 1e-2, 1e-1,
-                              (1e-16, 1e4), (1e-10, 1e6))
+            d, prior_kind = 1 if rho.ndim == 1 else rho.shape[1], term.trig_prior or "product"
+            if prior_kind == "product":
+                return TrigKernel(term.trig_order, d, 1e-2, 1e-1, (1e-16, 1e4), (1e-10, 1e6))
+            return TrigKernel(term.trig_order, d, 1e-3, None, (1e-16, 1e4), prior=prior_kind)
         if rho.ndim == 1:
             s = float(span)
             return SquaredExponential(1e-6, s / 2, (1e-16, 1e4), (s / 50, 20 * s))

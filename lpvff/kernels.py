@@ -29,6 +29,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .basis import TrigBasis
+
 
 def _hermite_prob(n: int, z: np.ndarray) -> np.ndarray:
     """Probabilists' Hermite polynomial He_n(z) (recurrence He_{n+1} = z He_n - n He_{n-1})."""
@@ -314,53 +316,84 @@ class SquaredExponential(Kernel):
         return f"SquaredExponential(variance={self.variance:.4g}, length_scale={self.length_scale:.4g})"
 
 
-def _trig_derivative(k: int, delta, n: int) -> np.ndarray:
-    """``d^n/dt^n cos(t)`` at ``t = k delta``, times ``k^n``: the n-th derivative of ``cos(k delta)`` in delta."""
-    phase = k * delta + n * np.pi / 2
-    return k**n * np.cos(phase)
-
-
 class TrigKernel(Kernel):
     """A finite Fourier basis in every dimension of rho (angles in rad), as a kernel.
 
-    The features are all products over the d dimensions of ``1, cos(k rho_j), sin(k rho_j)``,
-    ``k = 1..order``: ``(2 order + 1)^d`` of them.  Their weights are independent Gaussians; the
-    weight of a product has the variance ``sigma^2 prod_j v_{j, k_j}`` (``v_{j, 0} = 1``: the
-    constant factor).  Since ``cos(kx) cos(ky) + sin(kx) sin(ky) = cos(k (x - y))`` the kernel is
+    The features (:class:`~lpvff.basis.TrigBasis`) are all products over the d dimensions of
+    ``1, cos(k rho_j), sin(k rho_j)``, ``k = 1..order``: ``M = (2 order + 1)^d`` of them, with
+    independent Gaussian weights of variances ``s_m``.  The kernel is
+    ``k(rho, rho') = sum_m s_m b_m(rho) b_m(rho')``; per dimension
+    ``cos(kx) cos(ky) + sin(kx) sin(ky) = cos(k (x - y))``, so when cos and sin of an order share a
+    variance it is stationary.  Three priors on the ``s_m``, each log-linear in the log
+    hyperparameters (``log s = A theta``, which gives the gradients):
 
-        k(rho, rho') = sigma^2 prod_j (1 + sum_k v_{jk} cos(k (rho_j - rho'_j))),
+    ``prior="product"`` (default): one variance per order and dimension.  ``s_m = sigma^2 prod_j
+    v_{j, k_j}`` with ``k_j`` the order of the factor in dimension j (``v_{j, 0} = 1``: the
+    constant factor); hyperparameters ``variance`` (sigma^2) and ``ratio_<j>_<k>`` (relative
+    variance of order k in dimension j), ``1 + d order`` of them.  The kernel is sigma^2 times the
+    product over dimensions of ``1 + sum_k v_jk cos(k delta_j)``.
 
-    stationary and of finite rank.  Hyperparameters (``theta`` their logs): ``variance``
-    (sigma^2, the prior variance of the constant feature, normalised units), then
-    ``ratio_<j>_<k>``: the relative variance of order k in dimension j (one per order and
-    dimension, ``j`` and ``k`` from 1).  The estimator fits it in weight space (the features and
-    :meth:`feature_variances`), exactly, with any solver.
+    ``prior="orders"``: one variance per combination of orders ``(k_1, ..., k_d)``,
+    ``variance_<k_1>_..._<k_d>``; ``(order + 1)^d`` of them (stationary).
+
+    ``prior="features"``: one variance per feature, ``variance_<m>`` (automatic relevance
+    determination: the evidence may switch off single products, e.g. keep ``sin(rho_1) cos(rho_2)``
+    and drop ``cos(rho_1) cos(rho_2)``).  Not stationary in general.
+
+    The estimator fits the kernel in weight space (:meth:`feature_variances`), exactly, with any
+    solver; ``__call__`` gives the same kernel (and its derivative kernels) from the features.
     """
 
-    stationary = True
     finite_rank = True
+    PRIORS = ("product", "orders", "features")
 
-    def __init__(self, order: int = 2, dim: int = 1, variance: float = 1.0, ratios=None,
-                 variance_bounds=(1e-12, 1e12), ratio_bounds=(1e-8, 1e4)):
+    def __init__(self, order: int = 2, dim: int = 1, variance=1.0, ratios=None,
+                 variance_bounds=(1e-12, 1e12), ratio_bounds=(1e-8, 1e4), prior: str = "product"):
         if isinstance(order, bool) or int(order) != order or not 1 <= int(order) <= MAX_TRIG_ORDER:
             raise ValueError(f"the trig kernel's order must be an integer from 1 to {MAX_TRIG_ORDER}, got {order!r}")
         if isinstance(dim, bool) or int(dim) != dim or int(dim) < 1:
             raise ValueError(f"the trig kernel needs a positive number of dimensions, got {dim!r}")
-        self.order, self.dim = int(order), int(dim)
+        if prior not in self.PRIORS:
+            raise ValueError(f"the trig kernel's prior is one of {', '.join(self.PRIORS)}, got {prior!r}")
+        self.order, self.dim, self.prior = int(order), int(dim), prior
         if (2 * self.order + 1) ** self.dim > MAX_TRIG_FEATURES:
             raise ValueError(f"a trig kernel of order {self.order} in {self.dim} dimensions has "
                              f"{(2 * self.order + 1) ** self.dim} features, more than {MAX_TRIG_FEATURES}")
-        r = np.ones((self.dim, self.order)) if ratios is None else np.asarray(ratios, dtype=float)
-        r = np.broadcast_to(r, (self.dim, self.order)).astype(float)
-        self.variance = float(variance)
-        self.ratios = r.copy()
+        self.basis = TrigBasis(self.order, self.dim)
         self.variance_bounds = tuple(variance_bounds)
         self.ratio_bounds = tuple(ratio_bounds)
-        hp = [Hyperparameter("variance", self.variance, self.variance_bounds)]
-        for j in range(self.dim):
-            for k in range(self.order):
-                hp.append(Hyperparameter(f"ratio_{j + 1}_{k + 1}", float(r[j, k]), self.ratio_bounds))
+        orders = self.basis.orders                                  # (M, d)
+        M = orders.shape[0]
+        self.stationary = prior != "features"
+        if prior == "product":
+            r = np.ones((self.dim, self.order)) if ratios is None else np.asarray(ratios, dtype=float)
+            self.ratios = np.broadcast_to(r, (self.dim, self.order)).astype(float).copy()
+            self.variance = float(variance)
+            hp = [Hyperparameter("variance", self.variance, self.variance_bounds)]
+            hp += [Hyperparameter(f"ratio_{j + 1}_{k + 1}", float(self.ratios[j, k]), self.ratio_bounds)
+                   for j in range(self.dim) for k in range(self.order)]
+            A = np.zeros((M, len(hp)))
+            A[:, 0] = 1
+            for j in range(self.dim):
+                has = orders[:, j] > 0
+                A[np.flatnonzero(has), 1 + j * self.order + orders[has, j] - 1] = 1
+        else:
+            if prior == "orders":
+                grid = np.meshgrid(*[np.arange(self.order + 1)] * self.dim, indexing="ij")
+                groups = np.stack([x.ravel() for x in grid], axis=1)
+                names = ["variance_" + "_".join(map(str, g)) for g in groups]
+                member = np.ravel_multi_index(tuple(orders.T), (self.order + 1,) * self.dim)
+            else:
+                names = [f"variance_{m + 1}" for m in range(M)]
+                member = np.arange(M)
+            v = np.broadcast_to(np.asarray(variance, dtype=float), (len(names),)).astype(float).copy()
+            self.variance, self.ratios = v, None
+            hp = [Hyperparameter(n, float(x), self.variance_bounds) for n, x in zip(names, v)]
+            A = np.zeros((M, len(hp)))
+            A[np.arange(M), member] = 1
         self.hyperparameters = tuple(hp)
+        self._A = A
+        self.weights_variance = np.exp(A @ self.theta)              # s_m, (M,)
 
     @property
     def input_dim(self) -> int:
@@ -368,67 +401,46 @@ class TrigKernel(Kernel):
 
     def clone_with_theta(self, theta):
         theta = np.asarray(theta, dtype=float)
-        return TrigKernel(self.order, self.dim, float(np.exp(theta[0])),
-                          np.exp(theta[1:]).reshape(self.dim, self.order), self.variance_bounds, self.ratio_bounds)
+        if self.prior == "product":
+            return TrigKernel(self.order, self.dim, float(np.exp(theta[0])),
+                              np.exp(theta[1:]).reshape(self.dim, self.order), self.variance_bounds,
+                              self.ratio_bounds, "product")
+        return TrigKernel(self.order, self.dim, np.exp(theta), None, self.variance_bounds, self.ratio_bounds,
+                          self.prior)
 
-    def feature_variances(self, basis, eval_gradient=False):
-        """Prior variances ``s`` (M,) of the weights of ``basis`` (a :class:`~lpvff.basis.TrigBasis`
-        of this order and dimension) and ``ds/dtheta`` (M, n_theta)."""
-        if getattr(basis, "order", None) != self.order or basis.dim != self.dim:
+    def feature_variances(self, basis=None, eval_gradient=False):
+        """Prior variances ``s`` (M,) of the weights of the features (``basis``, if given, must be
+        this kernel's :class:`~lpvff.basis.TrigBasis`) and ``ds/dtheta`` (M, n_theta)."""
+        if basis is not None and (getattr(basis, "order", None) != self.order or basis.dim != self.dim):
             raise ValueError(f"a trig basis of order {self.order} in {self.dim} dimension(s) is needed")
-        freq = basis.orders                       # (M, d): the order k_j of each factor (0: the constant)
-        s = np.full(freq.shape[0], self.variance)
-        for j in range(self.dim):
-            has = freq[:, j] > 0
-            s[has] *= self.ratios[j, freq[has, j] - 1]
+        s = self.weights_variance
         if not eval_gradient:
             return s
-        ds = np.zeros((s.size, len(self.hyperparameters)))
-        ds[:, 0] = s
-        for j in range(self.dim):
-            for k in range(1, self.order + 1):
-                ds[:, 1 + j * self.order + (k - 1)] = s * (freq[:, j] == k)
-        return s, ds
+        return s, s[:, None] * self._A
 
     def __call__(self, X, Y=None, eval_gradient=False, dx=0, dy=0):
-        """``d^dx/dX^dx d^dy/dY^dy k(X, Y)`` (per dimension ``d^a_x d^b_y cos(k(x - y)) = (-1)^b
-        k^(a+b) cos^(a+b)(k (x - y))``), and its gradient in the log hyperparameters."""
+        """``d^dx/dX^dx d^dy/dY^dy k(X, Y) = B^(dx)(X) diag(s) B^(dy)(Y)^T`` (exact derivatives of the
+        features) and its gradient in the log hyperparameters."""
         X = _as_points(X, self.dim)
         Y = X if Y is None else _as_points(Y, self.dim)
         a, b = multi_index(dx, self.dim), multi_index(dy, self.dim)
-        factors, parts = [], []                 # parts[j][k]: the order-k term of factor j (k = 0..K)
-        for j in range(self.dim):
-            delta = X[:, j, None] - Y[None, :, j]
-            n = a[j] + b[j]
-            terms = [np.full(delta.shape, 1.0 if n == 0 else 0.0)]
-            for k in range(1, self.order + 1):
-                terms.append((-1) ** b[j] * _trig_derivative(k, delta, n))
-            parts.append(terms)
-            factors.append(terms[0] + sum(self.ratios[j, k - 1] * terms[k] for k in range(1, self.order + 1)))
-        K = self.variance * np.prod(factors, axis=0)
+        BX, BY = self.basis(X, a), self.basis(Y, b)
+        s = self.weights_variance
+        K = (BX * s) @ BY.T
         if not eval_gradient:
             return K
-        grads = [K]
-        for j in range(self.dim):
-            others = [factors[i] for i in range(self.dim) if i != j]
-            rest = self.variance * (np.prod(others, axis=0) if others else 1.0)
-            for k in range(1, self.order + 1):
-                grads.append(rest * self.ratios[j, k - 1] * parts[j][k])
-        return K, np.stack(grads, axis=-1)
+        ds = s[:, None] * self._A
+        return K, np.einsum("im,mt,jm->ijt", BX, ds, BY)
 
     def diag(self, X, d=0):
-        """Prior variance of a derivative: ``sigma^2 prod_j (1 [a_j = 0] + sum_k v_jk k^(2 a_j))``."""
+        """Prior variance of a derivative at each X: ``sum_m s_m (b_m^(d)(X))^2``."""
         X = _as_points(X, self.dim)
-        a = multi_index(d, self.dim)
-        v = self.variance
-        for j in range(self.dim):
-            ks = np.arange(1, self.order + 1)
-            v *= (1.0 if a[j] == 0 else 0.0) + float(np.sum(self.ratios[j] * ks ** (2 * a[j])))
-        return np.full(X.shape[0], v)
+        B = self.basis(X, multi_index(d, self.dim))
+        return (B**2) @ self.weights_variance
 
     def __repr__(self):
-        r = ", ".join(f"{v:.3g}" for v in self.ratios.ravel())
-        return f"TrigKernel(order={self.order}, dim={self.dim}, variance={self.variance:.4g}, ratios=[{r}])"
+        v = ", ".join(f"{x:.3g}" for x in self.theta)
+        return f"TrigKernel(order={self.order}, dim={self.dim}, prior={self.prior!r}, log_theta=[{v}])"
 
 
 MAX_TRIG_ORDER = 12

@@ -25,7 +25,9 @@ cos of 2 pi x / ``period`` (two parameters), ``viscous_positive`` dx/dt where it
 ``coulomb_positive`` 1 where dx/dt > 0 (with ``velocity`` and ``coulomb`` these make friction
 direction-dependent), ``legendre`` P_k((x - center)/scale), k = 1..degree (a smooth
 position-dependent force).  Kernels: ``constant``, ``se`` (squared exponential in rho, one length
-scale per dimension) and ``polynomial`` (``degree``, ``center``, ``scale``: a polynomial in
+scale per dimension), ``trig`` (a finite Fourier basis in the angles rho, ``order`` K, default 2;
+``trig_prior`` ``product``, ``orders`` or ``features``: :class:`lpvff.kernels.TrigKernel`), a list of
+these (a sum: one function of each kind, tuned together) and ``polynomial`` (``degree``, ``center``, ``scale``: a polynomial in
 ``(rho - center) / scale``, which ``diagnose`` fits for its snap candidate; ``identify`` fits the
 other two).  A top-level ``delay`` [s] evaluates every regressor at ``t + delay``;
 ``noise`` says where the equation error is white (:attr:`ModelSpec.noise_model`).
@@ -55,7 +57,10 @@ SUMMABLE = ("constant", "se", "trig")
 """Kernels a list (a sum of kernels) may hold."""
 NOISE_MODELS = ("w", "increments")
 FRICTION = ("coulomb", "coulomb_positive", "viscous_positive")
-TERM_KEYS = {"name", "regressor", "kernel", "period", "smoothing", "degree", "center", "scale", "order"}
+TERM_KEYS = {"name", "regressor", "kernel", "period", "smoothing", "degree", "center", "scale", "order", "trig_prior"}
+TRIG_PRIORS = ("product", "orders", "features")
+"""Priors of the trig kernel's weights (:class:`lpvff.kernels.TrigKernel`): one variance per order and
+dimension, per combination of orders, or per feature."""
 MODEL_FORMAT = "lpvff-model"
 MODEL_VERSION = 1
 MAX_MODEL_BYTES = 50_000_000
@@ -75,6 +80,7 @@ class Term:
     center: float = 0.0                  # legendre
     scale: float = 1.0                   # legendre
     kernel_order: int | None = None      # trig: the spec's "order" (None: the default, 2)
+    trig_prior: str | None = None        # trig: "product" (default), "orders" or "features"
 
     def __post_init__(self):
         where = f"term '{self.name}'"
@@ -104,6 +110,13 @@ class Term:
                 raise LpvffError(f"{where}: the trig kernel's order must be an integer from 1 to "
                                  f"{MAX_TRIG_ORDER}, got {self.kernel_order!r}")
             object.__setattr__(self, "kernel_order", int(self.kernel_order))
+        if self.trig_prior is not None:
+            if "trig" not in self.kernels:
+                raise LpvffError(f"{where}: 'trig_prior' belongs to the trig kernel, and the term's kernel is "
+                                 f"{self.kernel!r}")
+            if self.trig_prior not in TRIG_PRIORS:
+                raise LpvffError(f"{where}: trig_prior must be one of {', '.join(TRIG_PRIORS)}, "
+                                 f"got {self.trig_prior!r}")
         if self.regressor == "cogging":
             if self.period is None:
                 raise LpvffError(f"{where}: the cogging regressor needs a 'period' [m]")
@@ -147,6 +160,8 @@ class Term:
              "kernel": list(self.kernel) if isinstance(self.kernel, tuple) else self.kernel}
         if "trig" in self.kernels:
             d["order"] = self.trig_order
+            if self.trig_prior is not None:
+                d["trig_prior"] = self.trig_prior
         if self.regressor == "cogging":
             d["period"] = float(self.period)
         if self.regressor == "coulomb" and self.smoothing > 0:
@@ -179,6 +194,8 @@ class Term:
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not np.isfinite(v):
                 raise LpvffError(f"{where}.order: expected an integer, got {v!r}")
             kw["kernel_order"] = v
+        if "trig_prior" in d:
+            kw["trig_prior"] = d["trig_prior"]
         for key in ("period", "smoothing", "center", "scale", "degree"):
             if key in d:
                 v = d[key]
