@@ -29,6 +29,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .basis import TrigBasis
+
 
 def _hermite_prob(n: int, z: np.ndarray) -> np.ndarray:
     """Probabilists' Hermite polynomial He_n(z) (recurrence He_{n+1} = z He_n - n He_{n-1})."""
@@ -312,3 +314,212 @@ class SquaredExponential(Kernel):
             ls = ", ".join(f"{v:.4g}" for v in self.length_scale)
             return f"SquaredExponential(variance={self.variance:.4g}, length_scale=[{ls}])"
         return f"SquaredExponential(variance={self.variance:.4g}, length_scale={self.length_scale:.4g})"
+
+
+class TrigKernel(Kernel):
+    """A finite Fourier basis in every dimension of rho (angles in rad), as a kernel.
+
+    The features (:class:`~lpvff.basis.TrigBasis`) are all products over the d dimensions of
+    ``1, cos(k rho_j), sin(k rho_j)``, ``k = 1..order``: ``M = (2 order + 1)^d`` of them, with
+    independent Gaussian weights of variances ``s_m``.  The kernel is
+    ``k(rho, rho') = sum_m s_m b_m(rho) b_m(rho')``; per dimension
+    ``cos(kx) cos(ky) + sin(kx) sin(ky) = cos(k (x - y))``, so when cos and sin of an order share a
+    variance it is stationary.  Three priors on the ``s_m``, each log-linear in the log
+    hyperparameters (``log s = A theta``, which gives the gradients):
+
+    ``prior="product"`` (default): one variance per order and dimension.  ``s_m = sigma^2 prod_j
+    v_{j, k_j}`` with ``k_j`` the order of the factor in dimension j (``v_{j, 0} = 1``: the
+    constant factor); hyperparameters ``variance`` (sigma^2) and ``ratio_<j>_<k>`` (relative
+    variance of order k in dimension j), ``1 + d order`` of them.  The kernel is sigma^2 times the
+    product over dimensions of ``1 + sum_k v_jk cos(k delta_j)``.
+
+    ``prior="orders"``: one variance per combination of orders ``(k_1, ..., k_d)``,
+    ``variance_<k_1>_..._<k_d>``; ``(order + 1)^d`` of them (stationary).
+
+    ``prior="features"``: one variance per feature, ``variance_<m>`` (automatic relevance
+    determination: the evidence may switch off single products, e.g. keep ``sin(rho_1) cos(rho_2)``
+    and drop ``cos(rho_1) cos(rho_2)``).  Not stationary in general.
+
+    The estimator fits the kernel in weight space (:meth:`feature_variances`), exactly, with any
+    solver; ``__call__`` gives the same kernel (and its derivative kernels) from the features.
+    """
+
+    finite_rank = True
+    PRIORS = ("product", "orders", "features")
+
+    def __init__(self, order: int = 2, dim: int = 1, variance=1.0, ratios=None,
+                 variance_bounds=(1e-12, 1e12), ratio_bounds=(1e-8, 1e4), prior: str = "product"):
+        if isinstance(order, bool) or int(order) != order or not 1 <= int(order) <= MAX_TRIG_ORDER:
+            raise ValueError(f"the trig kernel's order must be an integer from 1 to {MAX_TRIG_ORDER}, got {order!r}")
+        if isinstance(dim, bool) or int(dim) != dim or int(dim) < 1:
+            raise ValueError(f"the trig kernel needs a positive number of dimensions, got {dim!r}")
+        if prior not in self.PRIORS:
+            raise ValueError(f"the trig kernel's prior is one of {', '.join(self.PRIORS)}, got {prior!r}")
+        self.order, self.dim, self.prior = int(order), int(dim), prior
+        if (2 * self.order + 1) ** self.dim > MAX_TRIG_FEATURES:
+            raise ValueError(f"a trig kernel of order {self.order} in {self.dim} dimensions has "
+                             f"{(2 * self.order + 1) ** self.dim} features, more than {MAX_TRIG_FEATURES}")
+        self.basis = TrigBasis(self.order, self.dim)
+        self.variance_bounds = tuple(variance_bounds)
+        self.ratio_bounds = tuple(ratio_bounds)
+        orders = self.basis.orders                                  # (M, d)
+        M = orders.shape[0]
+        self.stationary = prior != "features"
+        if prior == "product":
+            r = np.ones((self.dim, self.order)) if ratios is None else np.asarray(ratios, dtype=float)
+            self.ratios = np.broadcast_to(r, (self.dim, self.order)).astype(float).copy()
+            self.variance = float(variance)
+            hp = [Hyperparameter("variance", self.variance, self.variance_bounds)]
+            hp += [Hyperparameter(f"ratio_{j + 1}_{k + 1}", float(self.ratios[j, k]), self.ratio_bounds)
+                   for j in range(self.dim) for k in range(self.order)]
+            A = np.zeros((M, len(hp)))
+            A[:, 0] = 1
+            for j in range(self.dim):
+                has = orders[:, j] > 0
+                A[np.flatnonzero(has), 1 + j * self.order + orders[has, j] - 1] = 1
+        else:
+            if prior == "orders":
+                grid = np.meshgrid(*[np.arange(self.order + 1)] * self.dim, indexing="ij")
+                groups = np.stack([x.ravel() for x in grid], axis=1)
+                names = ["variance_" + "_".join(map(str, g)) for g in groups]
+                member = np.ravel_multi_index(tuple(orders.T), (self.order + 1,) * self.dim)
+            else:
+                names = [f"variance_{m + 1}" for m in range(M)]
+                member = np.arange(M)
+            v = np.broadcast_to(np.asarray(variance, dtype=float), (len(names),)).astype(float).copy()
+            self.variance, self.ratios = v, None
+            hp = [Hyperparameter(n, float(x), self.variance_bounds) for n, x in zip(names, v)]
+            A = np.zeros((M, len(hp)))
+            A[np.arange(M), member] = 1
+        self.hyperparameters = tuple(hp)
+        self._A = A
+        self.weights_variance = np.exp(A @ self.theta)              # s_m, (M,)
+
+    @property
+    def input_dim(self) -> int:
+        return self.dim
+
+    def clone_with_theta(self, theta):
+        theta = np.asarray(theta, dtype=float)
+        if self.prior == "product":
+            return TrigKernel(self.order, self.dim, float(np.exp(theta[0])),
+                              np.exp(theta[1:]).reshape(self.dim, self.order), self.variance_bounds,
+                              self.ratio_bounds, "product")
+        return TrigKernel(self.order, self.dim, np.exp(theta), None, self.variance_bounds, self.ratio_bounds,
+                          self.prior)
+
+    def feature_variances(self, basis=None, eval_gradient=False):
+        """Prior variances ``s`` (M,) of the weights of the features (``basis``, if given, must be
+        this kernel's :class:`~lpvff.basis.TrigBasis`) and ``ds/dtheta`` (M, n_theta)."""
+        if basis is not None and (getattr(basis, "order", None) != self.order or basis.dim != self.dim):
+            raise ValueError(f"a trig basis of order {self.order} in {self.dim} dimension(s) is needed")
+        s = self.weights_variance
+        if not eval_gradient:
+            return s
+        return s, s[:, None] * self._A
+
+    def __call__(self, X, Y=None, eval_gradient=False, dx=0, dy=0):
+        """``d^dx/dX^dx d^dy/dY^dy k(X, Y) = B^(dx)(X) diag(s) B^(dy)(Y)^T`` (exact derivatives of the
+        features) and its gradient in the log hyperparameters."""
+        X = _as_points(X, self.dim)
+        Y = X if Y is None else _as_points(Y, self.dim)
+        a, b = multi_index(dx, self.dim), multi_index(dy, self.dim)
+        BX, BY = self.basis(X, a), self.basis(Y, b)
+        s = self.weights_variance
+        K = (BX * s) @ BY.T
+        if not eval_gradient:
+            return K
+        ds = s[:, None] * self._A
+        return K, np.einsum("im,mt,jm->ijt", BX, ds, BY)
+
+    def diag(self, X, d=0):
+        """Prior variance of a derivative at each X: ``sum_m s_m (b_m^(d)(X))^2``."""
+        X = _as_points(X, self.dim)
+        B = self.basis(X, multi_index(d, self.dim))
+        return (B**2) @ self.weights_variance
+
+    def __repr__(self):
+        v = ", ".join(f"{x:.3g}" for x in self.theta)
+        return f"TrigKernel(order={self.order}, dim={self.dim}, prior={self.prior!r}, log_theta=[{v}])"
+
+
+MAX_TRIG_ORDER = 12
+"""Highest order of the trig kernel."""
+
+MAX_TRIG_FEATURES = 4096
+"""Most features (``(2 order + 1)^d``) a trig kernel may have (the weight-space solver's P x P algebra)."""
+
+
+class SumKernel(Kernel):
+    """``k = k_1 + k_2 + ...``: the parameter is the sum of independent functions, one per part.
+
+    Hyperparameters are the parts', in order, named ``<label>_<name>`` with ``label`` the part's
+    kind (``constant``, ``se``, ``trig``; with a number appended when a kind repeats); ``theta``
+    and ``bounds`` concatenate the parts', and the gradient of a part's hyperparameter is that
+    part's.  In weight space (:class:`~lpvff.basis.SumBasis`) the features are the parts' side
+    by side, with the parts' prior variances, so the marginal likelihood tunes all together.
+    """
+
+    def __init__(self, parts):
+        parts = tuple(parts)
+        if len(parts) < 1:
+            raise ValueError("a sum kernel needs at least one part")
+        if any(isinstance(p, SumKernel) or not isinstance(p, Kernel) for p in parts):
+            raise ValueError("the parts of a sum kernel must be kernels that are not sums")
+        self.parts = parts
+        kinds = [kernel_kind(p) for p in parts]
+        self.labels = tuple(k if kinds.count(k) == 1 else f"{k}{kinds[:i + 1].count(k)}"
+                            for i, k in enumerate(kinds))
+        self.hyperparameters = tuple(Hyperparameter(f"{lab}_{h.name}", h.value, h.bounds)
+                                     for lab, p in zip(self.labels, parts) for h in p.hyperparameters)
+        self.stationary = all(p.stationary for p in parts)
+        self.finite_rank = all(getattr(p, "finite_rank", False) or isinstance(p, ConstantKernel) for p in parts)
+
+    @property
+    def input_dim(self):
+        dims = {getattr(p, "input_dim", None) for p in self.parts} - {None}
+        return dims.pop() if len(dims) == 1 else None
+
+    def part_slices(self) -> list:
+        """The slice of ``theta`` that belongs to each part."""
+        out, i = [], 0
+        for p in self.parts:
+            n = len(p.hyperparameters)
+            out.append(slice(i, i + n))
+            i += n
+        return out
+
+    def part_index(self, part) -> int:
+        """A part given by its position or its label (``"trig"``, ``"se"``, ...)."""
+        if isinstance(part, (int, np.integer)) and not isinstance(part, bool):
+            if not 0 <= int(part) < len(self.parts):
+                raise ValueError(f"part {part} of a sum of {len(self.parts)} kernels")
+            return int(part)
+        if part in self.labels:
+            return self.labels.index(part)
+        raise ValueError(f"no part {part!r} in this sum kernel (parts: {', '.join(self.labels)})")
+
+    def clone_with_theta(self, theta):
+        theta = np.asarray(theta, dtype=float)
+        return SumKernel([p.clone_with_theta(theta[s]) for p, s in zip(self.parts, self.part_slices())])
+
+    def __call__(self, X, Y=None, eval_gradient=False, dx=0, dy=0):
+        out = [p(X, Y, eval_gradient=eval_gradient, dx=dx, dy=dy) for p in self.parts]
+        if not eval_gradient:
+            return sum(out)
+        return sum(K for K, _ in out), np.concatenate([g for _, g in out], axis=-1)
+
+    def diag(self, X, d=0):
+        return sum(p.diag(X, d) for p in self.parts)
+
+    def __repr__(self):
+        return " + ".join(repr(p) for p in self.parts)
+
+
+def kernel_kind(kernel) -> str:
+    """The spec's name of a kernel: ``constant``, ``se``, ``trig`` (``sum`` for a :class:`SumKernel`)."""
+    for cls, name in ((ConstantKernel, "constant"), (SquaredExponential, "se"), (TrigKernel, "trig"),
+                      (SumKernel, "sum")):
+        if isinstance(kernel, cls):
+            return name
+    return type(kernel).__name__
