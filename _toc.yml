@@ -13,8 +13,8 @@ parts:
     numbered: true
     chapters:
       - file: book/05_measured_data
-      - file: book/07_robot
       - file: book/06_noise
+      - file: book/07_robot
   - caption: Appendix
     numbered: false
     chapters:
