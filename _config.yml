@@ -20,6 +20,7 @@ exclude_patterns:
   - .pytest_cache
   - .git
   - node_modules
+  - book/_ext
 
 # Notebooks store their outputs (checked by nbval); the build never executes them.
 execute:
@@ -55,6 +56,9 @@ sphinx:
     - sphinx-mathjax-offline
     # {exercise} / {solution} directives (solutions as dropdowns, closed until clicked)
     - sphinx_exercise
+  # glued numbers in e-notation written as 9.8 × 10⁻⁸ (book/_ext/lpvff_numbers.py)
+  local_extensions:
+    lpvff_numbers: book/_ext
   config:
     html_static_path: [book/_static]
     html_css_files: [lpvff.css]

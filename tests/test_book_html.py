@@ -138,6 +138,70 @@ def _dump_dom(browser: str, page: Path) -> str:
     return proc.stdout
 
 
+# The reader's window: the layout checks (clipped math, figure scale) are made at this width.
+WINDOW_WIDTH = 1280
+
+# Added to a temporary copy of each page for the layout checks: once MathJax has typeset the page,
+# report, in the page's content, every display equation whose typeset width exceeds its box (the
+# reader sees a scroll bar or a cut-off equation), every image with its natural and displayed size
+# and its alt text, and every code block whose lines are wider than the block.
+LAYOUT_PROBE = """<script>
+window.addEventListener("load", function () {
+  function report() {
+    var root = document.querySelector("article") || document.querySelector("main") || document;
+    var math = [];
+    root.querySelectorAll("div.math, mjx-container[display='true']").forEach(function (el) {
+      var box = el.closest("div.math") || el;
+      var tex = (box.getAttribute("data-tex") || box.textContent || "").slice(0, 80);
+      math.push({tag: el.tagName.toLowerCase(), scroll: el.scrollWidth, client: el.clientWidth,
+                 box: box.getBoundingClientRect().width, text: tex});
+    });
+    var imgs = Array.prototype.map.call(root.querySelectorAll("img"), function (img) {
+      return {src: img.getAttribute("src"), alt: img.getAttribute("alt") || "",
+              natural: img.naturalWidth, shown: img.getBoundingClientRect().width};
+    });
+    var code = [];
+    root.querySelectorAll("div.cell_input pre, div.highlight pre").forEach(function (el) {
+      if (el.scrollWidth > el.clientWidth + 1) {
+        code.push({scroll: el.scrollWidth, client: el.clientWidth,
+                   text: el.textContent.split("\\n").sort(function (a, b) {
+                     return b.length - a.length; })[0].slice(0, 120)});
+      }
+    });
+    var pre = document.createElement("pre");
+    pre.id = "lpvff-layout-probe";
+    pre.textContent = JSON.stringify({width: window.innerWidth, math: math, images: imgs,
+                                      code: code});
+    document.body.appendChild(pre);
+  }
+  if (window.MathJax && MathJax.startup && MathJax.startup.promise) {
+    MathJax.startup.promise.then(report, report);
+  } else {
+    report();
+  }
+});
+</script>"""
+
+
+def _layout(browser: str, page: Path) -> dict:
+    """What the layout probe reports for ``page`` in a window WINDOW_WIDTH pixels wide."""
+    with tempfile.TemporaryDirectory(prefix="lpvff-chromium-") as profile:
+        html = page.read_text(encoding="utf-8")
+        base = f'<base href="{page.parent.as_uri()}/">'
+        html = re.sub(r"<head([^>]*)>", lambda m: f"<head{m.group(1)}>{base}", html, count=1)
+        html = html.replace("</body>", LAYOUT_PROBE + "</body>", 1)
+        copy = Path(profile) / page.name
+        copy.write_text(html, encoding="utf-8")
+        cmd = [browser, *CHROMIUM_FLAGS, f"--user-data-dir={profile}/profile",
+               f"--window-size={WINDOW_WIDTH},1000", "--dump-dom", copy.as_uri()]
+        proc = subprocess.run(cmd, capture_output=True, text=True, timeout=120,
+                              stdin=subprocess.DEVNULL)
+    found = _soup(proc.stdout).find(id="lpvff-layout-probe") if "<html" in proc.stdout else None
+    if found is None:
+        raise RuntimeError(f"the layout probe did not run on {page} (exit {proc.returncode})")
+    return json.loads(found.get_text())
+
+
 def _source_markdown(name: str) -> str:
     """The markdown a page is built from: a notebook's markdown cells, or the .md file."""
     nb = ROOT / f"{name}.ipynb"
