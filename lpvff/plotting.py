@@ -9,6 +9,13 @@ that the figure reports and never write a file:
 * :func:`plot_udyn_surface` draws the paper's Fig. 6 from two surfaces of eq. (24) that the cell
   evaluated, and their difference (chapter 4);
 * :func:`identification_figure` is the ``identify --plot`` figure of the command line.
+
+Figures are drawn at the width at which the book shows them, so that their lettering keeps its
+size on the page: :data:`TEXT_WIDTH_IN` is the width of the book's text column in a 1280-pixel
+window (676 CSS pixels, at the figures' 100 dpi), :data:`MIN_FONT_PT` the smallest font a figure
+uses, and :func:`use_book_style` sets matplotlib's defaults to both.  A figure no wider than the
+column is shown at its natural size, so its smallest lettering is ``MIN_FONT_PT * 100 / 96`` CSS
+points: above 9 pt.
 """
 from __future__ import annotations
 
@@ -17,6 +24,30 @@ import numpy as np
 from .errors import LpvffError
 from .identification import Identification, excitation
 from .kernels import SquaredExponential
+
+
+TEXT_WIDTH_IN = 6.7
+"""Width of the book's text column at 1280 px, in inches at the figures' 100 dpi."""
+MIN_FONT_PT = 9.5
+"""The smallest font size any figure of the book uses (ticks, legends)."""
+BOOK_STYLE = {
+    "figure.dpi": 100,
+    "savefig.dpi": 100,
+    "figure.figsize": (TEXT_WIDTH_IN, 3.6),
+    "font.size": 10.5,
+    "axes.titlesize": 10.5,
+    "axes.labelsize": 10.5,
+    "xtick.labelsize": MIN_FONT_PT,
+    "ytick.labelsize": MIN_FONT_PT,
+    "legend.fontsize": MIN_FONT_PT,
+    "figure.titlesize": 11,
+}
+
+
+def use_book_style() -> None:
+    """Set matplotlib's defaults to the book's figure width and font sizes (:data:`BOOK_STYLE`)."""
+    import matplotlib as mpl
+    mpl.rcParams.update(BOOK_STYLE)
 
 
 def _plt():
@@ -31,7 +62,7 @@ def plot_lml_surface(x, y, Z, optimum, xlabel: str, ylabel: str, depth: float = 
     Z = np.asarray(Z, dtype=float)
     if Z.shape != (len(y), len(x)):
         raise LpvffError(f"Z must have shape (len(y), len(x)) = ({len(y)}, {len(x)}), got {Z.shape}")
-    fig, ax = plt.subplots(figsize=(6.2, 4.4))
+    fig, ax = plt.subplots(figsize=(TEXT_WIDTH_IN, 4.6))
     rel = np.maximum(Z - np.max(Z), -depth)
     cs = ax.contourf(x, y, rel, levels=np.linspace(-depth, 0, 25), cmap="viridis")
     ax.contour(x, y, rel, levels=[-20, -5, -1], colors="w", linewidths=0.8)
@@ -41,32 +72,34 @@ def plot_lml_surface(x, y, Z, optimum, xlabel: str, ylabel: str, depth: float = 
     ax.plot(*optimum, marker="*", color="r", ms=14, ls="none", label="optimum")
     ax.set_xlabel(xlabel)
     ax.set_ylabel(ylabel)
-    ax.legend(loc="lower left", fontsize=8)
+    ax.legend(loc="lower left")
     return fig
 
 
 def plot_udyn_surface(rho, drho, Z_true, Z_est):
-    """Paper Fig. 6 as contours: ``Z_true``, ``Z_est`` (shape ``(len(drho), len(rho))``) on one colour
-    scale, and ``Z_est - Z_true`` on its own."""
+    """Paper Fig. 6 as contours, one panel above the other: ``Z_true`` and ``Z_est`` (shape
+    ``(len(drho), len(rho))``, in N) on one colour scale, and ``Z_est - Z_true`` on its own; the
+    colour bars are in mN with a few round ticks."""
+    from matplotlib.ticker import MaxNLocator
     plt = _plt()
     Z_true, Z_est = np.asarray(Z_true, dtype=float), np.asarray(Z_est, dtype=float)
     if Z_true.shape != (len(drho), len(rho)) or Z_est.shape != Z_true.shape:
         raise LpvffError(f"the surfaces must have shape (len(drho), len(rho)) = ({len(drho)}, {len(rho)})")
-    fig, axes = plt.subplots(1, 3, figsize=(12, 3.6), sharey=True)
-    lim = np.max(np.abs(Z_true)) or 1.0
+    fig, axes = plt.subplots(3, 1, figsize=(TEXT_WIDTH_IN, 7.2), sharex=True, layout="constrained")
+    lim = 1e3 * np.max(np.abs(Z_true)) or 1.0
     levels = np.linspace(-lim, lim, 21)
     for ax, Z, title in ((axes[0], Z_true, "true"), (axes[1], Z_est, "estimated")):
-        cs = ax.contourf(rho, drho, Z, levels=levels, cmap="RdBu_r")
-        ax.set_title(rf"{title} $u_{{\mathrm{{dyn}}}}$ [N]")
-    fig.colorbar(cs, ax=axes[:2].tolist(), shrink=0.9)
-    D = Z_est - Z_true
+        cs = ax.contourf(rho, drho, 1e3 * Z, levels=levels, cmap="RdBu_r")
+        ax.set_title(rf"{title} $u_{{\mathrm{{dyn}}}}$")
+        fig.colorbar(cs, ax=ax, label="[mN]", ticks=MaxNLocator(5))
+    D = 1e3 * (Z_est - Z_true)
     dl = np.max(np.abs(D)) or 1.0
     cd = axes[2].contourf(rho, drho, D, levels=np.linspace(-dl, dl, 21), cmap="PuOr_r")
-    axes[2].set_title("estimated - true [N]")
-    fig.colorbar(cd, ax=axes[2], shrink=0.9, format="%.1e")
+    axes[2].set_title("estimated $-$ true (own colour scale)")
+    fig.colorbar(cd, ax=axes[2], label="[mN]", ticks=MaxNLocator(5))
     for ax in axes:
-        ax.set_xlabel(r"$\rho$ [m]")
-    axes[0].set_ylabel(r"$\dot\rho$ [m/s]")
+        ax.set_ylabel(r"$\dot\rho$ [m/s]")
+    axes[-1].set_xlabel(r"$\rho$ [m]")
     return fig
 
 

@@ -22,7 +22,8 @@ from lpvff.plant import TwoMassSpringDamper
 def test_module_is_plot_glue_only():
     public = {n for n, f in inspect.getmembers(lp, inspect.isfunction) if f.__module__ == lp.__name__
               and not n.startswith("_")}
-    assert public == {"plot_lml_surface", "plot_udyn_surface", "identification_figure"}
+    assert public == {"plot_lml_surface", "plot_udyn_surface", "identification_figure",
+                      "use_book_style"}
 
 
 def test_lml_surface_marks_the_grid_maximum_and_the_optimum():
@@ -53,12 +54,36 @@ def test_udyn_surface_draws_the_two_surfaces_and_their_difference():
     Z_true = _eq24(plant, RHO, DRHO)
     Z_est = Z_true * (1 + 0.01 * np.sin(7 * RHO))             # a 1 % error, as an identified theta gives
     fig = lp.plot_udyn_surface(rho, drho, Z_true, Z_est)
-    assert len(fig.axes) == 5                                  # three panels and two colour bars
-    sets = [a.collections[0] for a in fig.axes[:3]]
-    # the two surfaces share one symmetric scale set by the true surface; the difference has its own
-    np.testing.assert_allclose([sets[0].levels.max(), sets[1].levels.max()], np.abs(Z_true).max())
-    np.testing.assert_allclose(sets[0].levels.min(), -np.abs(Z_true).max())
-    np.testing.assert_allclose(sets[2].levels.max(), np.abs(Z_est - Z_true).max())
-    assert sets[2].levels.max() < 0.02 * np.abs(Z_true).max()
+    assert len(fig.axes) == 6                                  # three panels, three colour bars
+    panels = [a for a in fig.axes if a.get_xlabel() or a.get_title()]
+    sets = [a.collections[0] for a in panels]
+    assert len(sets) == 3
+    # the two surfaces share one symmetric scale set by the true surface (drawn in mN); the
+    # difference has its own
+    mN = 1e3
+    np.testing.assert_allclose([sets[0].levels.max(), sets[1].levels.max()], mN * np.abs(Z_true).max())
+    np.testing.assert_allclose(sets[0].levels.min(), -mN * np.abs(Z_true).max())
+    np.testing.assert_allclose(sets[2].levels.max(), mN * np.abs(Z_est - Z_true).max())
+    assert sets[2].levels.max() < 0.02 * mN * np.abs(Z_true).max()
+    # drawn at the width of the book's text column, so that it is shown at its natural size
+    assert fig.get_size_inches()[0] <= lp.TEXT_WIDTH_IN + 1e-9
     with pytest.raises(LpvffError, match="shape"):
         lp.plot_udyn_surface(rho, drho, Z_true.T, Z_est.T)
+
+
+def test_book_style_letters_are_at_least_9_pt_on_the_page():
+    """At the figures' 100 dpi a figure no wider than the column is shown at its natural size, and a
+    font of s pt then measures s * 100 / 96 CSS points (1 pt = 1/72 in, 96 CSS px per inch)."""
+    import matplotlib as mpl
+    with mpl.rc_context():
+        lp.use_book_style()
+        rc = mpl.rcParams
+        assert rc["figure.dpi"] == 100 and rc["figure.figsize"][0] <= lp.TEXT_WIDTH_IN
+        sizes = [rc[k] for k in ("font.size", "axes.labelsize", "axes.titlesize", "xtick.labelsize",
+                                 "ytick.labelsize", "legend.fontsize")]
+        assert all(isinstance(s, (int, float)) for s in sizes)    # no relative names ("small")
+        assert min(sizes) >= lp.MIN_FONT_PT
+    assert lp.MIN_FONT_PT * rc["figure.dpi"] / 96 >= 9.0
+    # 676 CSS px is the text column of the built book at 1280 px (tests/test_book_html.py checks
+    # the shown/natural ratio of every figure there)
+    assert lp.TEXT_WIDTH_IN * 100 <= 676
