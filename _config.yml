@@ -36,6 +36,13 @@ parse:
 bibtex_bibfiles:
   - book/references.bib
 
+# The repository the launch buttons open (Binder, Colab). Jupyter Book only writes links from it;
+# the build stays offline. Set it to the published repository when there is one.
+repository:
+  url: https://github.com/lpvff/lpvff
+  path_to_book: ""
+  branch: main
+
 html:
   use_repository_button: false
   use_issues_button: false
@@ -45,8 +52,8 @@ html:
 
 launch_buttons:
   notebook_interface: classic
-  binderhub_url: ""
-  colab_url: ""
+  binderhub_url: "https://mybinder.org"
+  colab_url: "https://colab.research.google.com"
   thebe: false
 
 sphinx:

@@ -20,4 +20,6 @@ parts:
     chapters:
       - file: book/a1_scaling
       - file: book/a2_reproducibility
+      - file: book/equation_map
+      - file: book/glossary
       - file: book/references
