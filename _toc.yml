@@ -15,6 +15,7 @@ parts:
       - file: book/05_measured_data
       - file: book/06_noise
       - file: book/07_robot
+      - file: book/08_your_axis
   - caption: Appendix
     numbered: false
     chapters:

@@ -157,6 +157,9 @@ ALLOWED: dict[str, dict[str, str]] = {
         "3 Hz": "the fixed low-pass of lpvff.iv's instruments, a setting",
         "0.15 m": "the identification experiment's step, a setting (IdentificationExperiment.waypoints)",
     },
+    "08_your_axis": {
+        "50 ms": "setting: the window (the first 50 samples at 1 ms) over which the cell looks for motion",
+    },
     "a1_scaling": {
         "8N": "a definition: a float64 takes 8 bytes, so the N x N matrix G takes 8N^2 bytes",
         "1810": "paper Section 5.1: the identification record has 1810 samples",
