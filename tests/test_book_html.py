@@ -12,7 +12,18 @@ after rendering is then inspected.  Checked, for every page listed in ``_toc.yml
 * every glued number is rendered: no raw ``{glue`` role is left in the page's prose, and the page
   has a non-empty pasted value for every ``{glue:text}`` role in its source;
 * every page whose source has exercises shows them, each solution as a closed toggle (a
-  sphinx-exercise ``solution`` with ``:class: dropdown``, made a toggle by sphinx-togglebutton).
+  sphinx-exercise ``solution`` with ``:class: dropdown``, made a toggle by sphinx-togglebutton);
+* every markdown table of the source reaches the page as a ``<table>``, and no paragraph shows a
+  table's raw pipes;
+* no image appears twice on a page, and every image has an alt text of its own;
+* no display equation is wider than its box in a 1280-pixel window (it would be cut off or need a
+  scroll bar), and no figure drawn by matplotlib is shrunk so far that its smallest lettering
+  (``lpvff.plotting.MIN_FONT_PT`` at 100 dpi) falls below 9 pt on the page;
+* glued numbers are written for reading (no ``1.5e+04``), and no link text carries raw LaTeX.
+
+Two static checks need no build: every code line of every notebook is at most 100 characters, and
+no notebook displays a markdown table as a cell output (``display(Markdown(table))``), which reaches
+the page as raw pipes.
 
 Build the book first (``jupyter-book build . -W -n --keep-going``).  Without a build, or without
 Chromium, these tests are skipped, except when the environment variable ``CI`` is set: then
@@ -219,6 +230,16 @@ SOLUTION = re.compile(r"^[`:]{3,}\{solution(?:-start)?\}", re.M)
 
 
 @pytest.fixture(scope="module")
+def layout(built) -> dict[str, dict]:
+    """Map document name -> what the layout probe reports in a WINDOW_WIDTH-pixel window."""
+    browser = _chromium()
+    if browser is None:
+        _unavailable("headless Chromium not found (Debian: apt-get install -y chromium)")
+    with ThreadPoolExecutor(max_workers=min(4, os.cpu_count() or 1)) as pool:
+        return dict(zip(PAGES, pool.map(lambda name: _layout(browser, built[name]), PAGES)))
+
+
+@pytest.fixture(scope="module")
 def built() -> dict[str, Path]:
     """Map document name -> built HTML file; unavailable if the book has not been built."""
     if not HTML.is_dir():
@@ -390,3 +411,148 @@ def test_intro_has_math_figure_and_citations(built, rendered):
     bib = _main(_soup(rendered[PAGES[-1]])).get_text(" ", strip=True).lower()
     assert "kernel-based identification approach to lpv feedforward" in bib, (
         f"{PAGES[-1]}: the bibliography does not list the reproduced paper")
+
+
+# ------------------------------------------------------------------ what a reader trips over
+TABLE_RULE = re.compile(r"^\s*\|?\s*:?-{3,}:?\s*(\|\s*:?-{3,}:?\s*)+\|?\s*$", re.M)
+TABLE_DIRECTIVE = re.compile(r"^[`:]{3,}\{(?:list-table|table|csv-table)\}", re.M)
+SCI_NUMBER = re.compile(r"^[-+−]?\d+(?:\.\d+)?[eE][-+]?\d+$")
+HASHED_IMAGE = re.compile(r"/_images/[0-9a-f]{32,}\.(?:png|jpg|svg)$")
+
+
+def _n_source_tables(source: str) -> int:
+    """Markdown pipe tables (a header rule line) plus table directives, outside code fences."""
+    prose = re.sub(r"^```(?!\{)[^\n]*\n.*?^```", "", source, flags=re.M | re.S)
+    pipe = 0
+    for block in re.split(r"\n\s*\n", prose):
+        if TABLE_RULE.search(block):
+            pipe += 1
+    return pipe + len(TABLE_DIRECTIVE.findall(prose))
+
+
+@pytest.mark.parametrize("name", PAGES)
+def test_markdown_tables_reach_the_page_as_tables(built, name):
+    main = _main(_static(built, name))
+    expected = _n_source_tables(_source_markdown(name))
+    tables = main.find_all("table")
+    assert len(tables) >= expected, (
+        f"{name}: the source has {expected} tables, the page shows {len(tables)} <table> elements")
+    raw = [p.get_text(" ", strip=True)[:80] for p in main.find_all("p")
+           if p.get_text(strip=True).startswith("|") and re.search(r"\|\s*:?-{3,}", p.get_text())]
+    assert not raw, f"{name}: a table reaches the page as raw pipes: {raw}"
+
+
+@pytest.mark.parametrize("name", PAGES)
+def test_no_image_twice_on_a_page(built, name):
+    srcs = [img.get("src", "") for img in _main(_static(built, name)).find_all("img")]
+    twice = sorted({s for s in srcs if srcs.count(s) > 1})
+    assert not twice, (f"{name}: images shown more than once (a glued figure whose cell also "
+                       f"displays it?): {twice}")
+
+
+@pytest.mark.parametrize("name", PAGES)
+def test_every_image_has_its_own_alt_text(built, name):
+    bad = [img.get("src", "") for img in _main(_static(built, name)).find_all("img")
+           if not img.get("alt", "").strip() or img.get("alt", "").strip() == img.get("src", "")]
+    assert not bad, f"{name}: images without alt text (a figure needs :alt:): {bad}"
+
+
+@pytest.mark.parametrize("name", PAGES)
+def test_display_equations_fit_the_window(layout, name):
+    clipped = {m["text"][:60]: (m["scroll"], m["client"]) for m in layout[name]["math"]
+               if m["scroll"] > m["client"] + 1}
+    assert not clipped, (f"{name}: display equations wider than their box at {WINDOW_WIDTH} px "
+                         f"(typeset width, box width): {clipped}")
+
+
+def test_layout_probe_sees_the_page():
+    """The probe runs at the intended width and finds math and figures (or the checks are void)."""
+    if not HTML.is_dir() or _chromium() is None:
+        _unavailable("needs the built book and Chromium")
+    out = _layout(_chromium(), HTML / "book" / "01_problem.html")
+    assert out["width"] == WINDOW_WIDTH
+    assert len(out["math"]) >= 5 and len(out["images"]) >= 2
+
+
+@pytest.mark.parametrize("name", PAGES)
+def test_figures_keep_their_lettering_readable(layout, name):
+    """A matplotlib figure (hash-named image) shown at s times its natural width has its smallest
+    letters at MIN_FONT_PT * 100 / 96 * s points on the page; that must be at least 9 pt."""
+    from lpvff.plotting import MIN_FONT_PT
+    least = 9.0 / (MIN_FONT_PT * 100 / 96)
+    small = [(img["src"].rsplit("/", 1)[-1][:12], round(img["shown"] / img["natural"], 2))
+             for img in layout[name]["images"]
+             if HASHED_IMAGE.search(img["src"] or "") and img["natural"]
+             and img["shown"] / img["natural"] < least]
+    assert not small, (f"{name}: figures shown at less than {least:.2f} of their natural width at "
+                       f"{WINDOW_WIDTH} px (draw them at lpvff.plotting.TEXT_WIDTH_IN): {small}")
+
+
+@pytest.mark.parametrize("name", PAGES)
+def test_glued_numbers_are_written_for_reading(built, name):
+    bad = [p.get_text() for p in _main(_static(built, name)).select(".pasted-text")
+           if SCI_NUMBER.match(p.get_text().strip())]
+    assert not bad, f"{name}: glued numbers in computer notation: {bad[:5]}"
+
+
+@pytest.mark.parametrize("name", PAGES)
+def test_link_text_has_no_raw_latex(built, name):
+    bad = sorted({a.get_text(" ", strip=True)[:70] for a in _static(built, name).find_all("a")
+                  if re.search(r"\\[a-zA-Z]+|\$", a.get_text())})
+    assert not bad, f"{name}: links whose text is raw LaTeX (a title with math?): {bad}"
+
+
+# ------------------------------------------------------------------ static: no build needed
+NOTEBOOKS = sorted((ROOT / "book").glob("*.ipynb"))
+MAX_CODE_LINE = 100
+
+
+def _notebook_cells(path: Path) -> list[dict]:
+    return json.loads(path.read_text(encoding="utf-8"))["cells"]
+
+
+def long_code_lines(path: Path, limit: int = MAX_CODE_LINE) -> list[str]:
+    """``cell N line M (L chars)`` for every code line longer than ``limit``."""
+    out = []
+    for i, cell in enumerate(_notebook_cells(path)):
+        if cell["cell_type"] != "code":
+            continue
+        source = "".join(cell["source"]) if isinstance(cell["source"], list) else cell["source"]
+        out += [f"cell {i} line {k + 1} ({len(line)} chars)"
+                for k, line in enumerate(source.split("\n")) if len(line) > limit]
+    return out
+
+
+@pytest.mark.parametrize("path", NOTEBOOKS, ids=lambda p: p.stem)
+def test_code_lines_fit(path):
+    long = long_code_lines(path)
+    assert not long, (f"{path.name}: {len(long)} code lines longer than {MAX_CODE_LINE} characters "
+                      f"(the page scrolls them sideways): {long[:8]}")
+
+
+@pytest.mark.parametrize("path", NOTEBOOKS, ids=lambda p: p.stem)
+def test_no_markdown_table_as_cell_output(path):
+    bad = []
+    for i, cell in enumerate(_notebook_cells(path)):
+        for out in cell.get("outputs", []):
+            md = out.get("data", {}).get("text/markdown", "")
+            md = "".join(md) if isinstance(md, list) else md
+            if TABLE_RULE.search(md):
+                bad.append(f"cell {i}")
+    assert not bad, (f"{path.name}: markdown tables displayed as cell outputs ({bad}); write them "
+                     "in a markdown cell with glued numbers")
+
+
+def test_static_rules_catch_planted_defects(tmp_path):
+    """The static rules are not vacuous: a long line, a displayed table and table counting."""
+    nb = {"cells": [{"cell_type": "code", "source": "x = 1\n" + "y" * 101, "outputs": [
+        {"output_type": "display_data", "data": {"text/markdown": "| a | b |\n|---|---|\n| 1 | 2 |"}}]}]}
+    path = tmp_path / "planted.ipynb"
+    path.write_text(json.dumps(nb), encoding="utf-8")
+    assert long_code_lines(path) == ["cell 0 line 2 (101 chars)"]
+    with pytest.raises(AssertionError, match="markdown tables displayed"):
+        test_no_markdown_table_as_cell_output(path)
+    assert _n_source_tables("text\n\n| a | b |\n| --- | --- |\n| 1 | 2 |\n\nmore") == 1
+    assert _n_source_tables("```python\n| a |\n|---|---|\n```") == 0
+    assert _n_source_tables("```{list-table} T\n* - a\n```") == 1
+    assert SCI_NUMBER.match("1.5e+04") and not SCI_NUMBER.match("0.15")
