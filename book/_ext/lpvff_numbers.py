@@ -37,7 +37,7 @@ def plain(text: str) -> tuple[str, str] | None:
         if len(frac) <= exp:                     # an integer: move the point, pad with zeros
             return sign + str(int(whole + frac.ljust(exp, "0"))), ""
         return sign + whole + frac[:exp] + "." + frac[exp:], ""
-    return f"{sign}{mant} × 10", str(exp).replace("-", "−")
+    return f"{sign}{mant}\u00a0×\u00a010", str(exp).replace("-", "−")
 
 
 class ReadableNumbers(SphinxPostTransform):
