@@ -20,6 +20,7 @@ exclude_patterns:
   - .pytest_cache
   - .git
   - node_modules
+  - book/_ext
 
 # Notebooks store their outputs (checked by nbval); the build never executes them.
 execute:
@@ -35,6 +36,13 @@ parse:
 bibtex_bibfiles:
   - book/references.bib
 
+# The repository the launch buttons open (Binder, Colab). Jupyter Book only writes links from it;
+# the build stays offline. Set it to the published repository when there is one.
+repository:
+  url: https://github.com/lpvff/lpvff
+  path_to_book: ""
+  branch: main
+
 html:
   use_repository_button: false
   use_issues_button: false
@@ -44,8 +52,8 @@ html:
 
 launch_buttons:
   notebook_interface: classic
-  binderhub_url: ""
-  colab_url: ""
+  binderhub_url: "https://mybinder.org"
+  colab_url: "https://colab.research.google.com"
   thebe: false
 
 sphinx:
@@ -55,6 +63,9 @@ sphinx:
     - sphinx-mathjax-offline
     # {exercise} / {solution} directives (solutions as dropdowns, closed until clicked)
     - sphinx_exercise
+  # glued numbers in e-notation written as 9.8 × 10⁻⁸ (book/_ext/lpvff_numbers.py)
+  local_extensions:
+    lpvff_numbers: book/_ext
   config:
     html_static_path: [book/_static]
     html_css_files: [lpvff.css]

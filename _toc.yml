@@ -13,11 +13,14 @@ parts:
     numbered: true
     chapters:
       - file: book/05_measured_data
-      - file: book/07_robot
       - file: book/06_noise
+      - file: book/07_robot
+      - file: book/08_your_axis
   - caption: Appendix
     numbered: false
     chapters:
       - file: book/a1_scaling
       - file: book/a2_reproducibility
+      - file: book/equation_map
+      - file: book/glossary
       - file: book/references

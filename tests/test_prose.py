@@ -157,6 +157,9 @@ ALLOWED: dict[str, dict[str, str]] = {
         "3 Hz": "the fixed low-pass of lpvff.iv's instruments, a setting",
         "0.15 m": "the identification experiment's step, a setting (IdentificationExperiment.waypoints)",
     },
+    "08_your_axis": {
+        "50 ms": "setting: the window (the first 50 samples at 1 ms) over which the cell looks for motion",
+    },
     "a1_scaling": {
         "8N": "a definition: a float64 takes 8 bytes, so the N x N matrix G takes 8N^2 bytes",
         "1810": "paper Section 5.1: the identification record has 1810 samples",
@@ -184,9 +187,8 @@ ALLOWED: dict[str, dict[str, str]] = {
         "2 s": "issue 11's target: CPU time for 10^6 samples",
         "15 s": "issue 11's target: CPU time for 10^7 samples",
         "4096": "setting: the blocked QR's block of 4096 rows (lpvff.estimator)",
-        "7.9 %": "history: the error of the former reduction at 10^7 samples, not computed by the current code",
         "1 kHz": "setup: the sample rate of the simulated closed-loop record (and of big_record.py's tile)",
-        "5 × 10^{-5}": "measured once on a simulated closed-loop record during development, not recomputed by the book",
+        "5 × 10^{-5}": "measured once on a simulated closed-loop record (benchmarks/big_record.py's tile), not recomputed by the book",
         "39.6 s": "measured once by benchmarks/big_record.py (run shown), not recomputed by the book",
         "27.6 s": "measured once by benchmarks/big_record.py (run shown), not recomputed by the book",
         "265": "measured once by benchmarks/big_record.py (run shown), not recomputed by the book",
