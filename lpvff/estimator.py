@@ -253,6 +253,32 @@ def basis_for(rho, kernel, accuracy: float = 1.0):
     return TensorHilbertBasis.for_data(rho, kernel.length_scales, accuracy=accuracy)
 
 
+@dataclass(frozen=True)
+class SourceRegressor:
+    """A term whose parameter acts before a linear map: its column is ``transform(theta(points) g)``.
+
+    ``points`` (Ns,) or (Ns, d) are where theta is evaluated (they need not be the fitted rho),
+    ``g`` (Ns,) the regressor it multiplies, ``transform`` a linear map of (Ns, k) arrays to the
+    fitted rows (N, k), e.g. an n-fold integral in time, a filter and a decimation.  In weight space
+    (a basis expansion of theta) the features are ``transform(basis(points) * g)``, linear in the
+    weights; a constant parameter's column is ``transform(g)``.  Function space (the exact solver)
+    is refused: its Gram matrix would be ``T D K D T^T`` with ``T`` of size N x Ns.
+    """
+
+    points: np.ndarray
+    g: np.ndarray
+    transform: object
+
+    def column(self) -> np.ndarray:
+        """The column of a constant parameter, ``transform(g)``."""
+        return np.asarray(self.transform(np.asarray(self.g, dtype=float)[:, None]), dtype=float)[:, 0]
+
+    def take(self, rows) -> "SourceRegressor":
+        """The same term with only the fitted rows ``rows`` of its transform's output."""
+        inner = self.transform
+        return SourceRegressor(self.points, self.g, lambda A: np.asarray(inner(A))[rows])
+
+
 # ---------------------------------------------------------------------- the estimator
 @dataclass
 class _Block:
@@ -264,6 +290,8 @@ class _Block:
     raw: np.ndarray | None       # the raw regressor phi_i (the caller's array, not copied)
     basis: HilbertBasis | None = None
     columns: slice | None = None  # columns in the weight-space feature matrix
+    source: SourceRegressor | None = None   # theta before a linear map (features computed once per basis)
+    features: np.ndarray | None = None
 
     @property
     def function_space(self) -> bool:
@@ -345,14 +373,18 @@ class KernelEstimator:
             self.rho_range_ = (rho.min(axis=0), rho.max(axis=0))
         self.blocks = []
         for name, kernel in self.kernels.items():
-            phi = np.asarray(regressors[name], dtype=float)
+            source = regressors[name] if isinstance(regressors[name], SourceRegressor) else None
+            if source is not None and self.solver != "scalable" and not isinstance(kernel, ConstantKernel):
+                raise SolverError(f"term {name}: a rho-dependent parameter inside the integral is fitted in "
+                                  "weight space only: use the scalable solver (--solver scalable)")
+            phi = source.column() if source is not None else np.asarray(regressors[name], dtype=float)
             if phi.shape != rho.shape[:1]:
                 raise ValueError(f"regressor {name} has shape {phi.shape}, expected {rho.shape[:1]}")
             seen = phi if self.operator is None else self._operate(phi[:, None])[:, 0]
             scale = float(np.sqrt(np.mean(seen**2)))
             if not scale > 0:
                 raise ValueError(f"regressor {name} is identically zero: the data do not excite it")
-            self.blocks.append(_Block(name, kernel, scale, phi))
+            self.blocks.append(_Block(name, kernel, scale, phi, source=source))
 
     def _build_features(self):
         """Weight-space features for constant (and, scalable, SE) terms; statistics when all are weights.
@@ -371,7 +403,10 @@ class KernelEstimator:
             elif self.solver == "scalable":
                 if not b.kernel.stationary:
                     raise ValueError(f"the scalable solver needs a stationary kernel for term {b.name}")
-                b.basis = basis_for(self.rho_, b.kernel, self.accuracy)
+                b.basis = basis_for(self.rho_ if b.source is None else b.source.points, b.kernel, self.accuracy)
+                if b.source is not None:
+                    pts, g = np.asarray(b.source.points, dtype=float), np.asarray(b.source.g, dtype=float)
+                    b.features = np.asarray(b.source.transform(b.basis(pts) * g[:, None]), dtype=float)
                 b.columns = slice(P, P + b.basis.M)
                 P += b.basis.M
             else:
@@ -424,7 +459,9 @@ class KernelEstimator:
             if b.function_space:
                 continue
             phi = b.raw[rows] / b.scale
-            if b.basis is None:
+            if b.features is not None:
+                H[:, b.columns] = b.features[rows] / b.scale
+            elif b.basis is None:
                 H[:, b.columns] = phi[:, None]
             else:
                 H[:, b.columns] = b.basis(rho)
@@ -686,10 +723,11 @@ class KernelEstimator:
 
     def _basis_adequate(self):
         """The basis suits the tuned length scale: wide and rich enough, and not needlessly large."""
-        rr = np.asarray(self.rho_range_, dtype=float)
         for b in self.blocks:
             if b.basis is None:
                 continue
+            rr = np.asarray(self.rho_range_ if b.source is None else
+                            (np.min(b.source.points, axis=0), np.max(b.source.points, axis=0)), dtype=float)
             ell = b.kernel.length_scale if rr.ndim == 1 else b.kernel.length_scales
             want = basis_for(rr, b.kernel, self.accuracy)
             if not b.basis.adequate_for(rr, ell, self.accuracy) or b.basis.M > 1.5 * want.M:
@@ -868,7 +906,8 @@ class KernelEstimator:
         if not b.function_space:
             if b.basis is None:
                 return functions.constant(float(self.weight_mean_[b.columns][0] * unit),
-                                          1 if np.ndim(self.rho_) == 1 else int(np.shape(self.rho_)[1]))
+                                          1 if np.ndim(self.rho_) == 1 or b.source is not None
+                                          else int(np.shape(self.rho_)[1]))
             return functions.BasisExpansion(b.basis, self.weight_mean_[b.columns] * unit)
         return functions.Representer(b.kernel, np.array(self.rho_, copy=True), b.regressor * self.alpha_ * unit)
 

@@ -38,10 +38,11 @@ import numpy as np
 from . import signals
 from .errors import DataError, LpvffError
 from .basis import HilbertBasis
-from .estimator import KernelEstimator, LengthScaleMixture, integrate_length_scale
+from .estimator import KernelEstimator, LengthScaleMixture, SourceRegressor, integrate_length_scale
 from .feedforward import section52
 from .kernels import ConstantKernel, SquaredExponential
-from .model import FRICTION, NOISE_MODELS, FeedforwardModel, ModelSpec, nfold_integral, regressors as model_regressors
+from .model import (FRICTION, NOISE_MODELS, FeedforwardModel, ModelSpec, force_sources, nfold_integral,
+                    regressors as model_regressors)
 
 METHODS = ("lowpass", "raw", "filtered_output")
 RAW_NOISE_LIMIT = 1e-3
@@ -129,6 +130,7 @@ class Identification:
     rho: np.ndarray = field(repr=False)          # scheduling variable at the fitted samples
     w: np.ndarray = field(repr=False)            # (filtered) w at the fitted samples
     regressors: dict = field(repr=False)         # (filtered) regressors at the fitted samples
+    position_range: tuple | None = None          # range of y of the "over": "y" terms
 
     @property
     def posterior(self):
@@ -168,7 +170,7 @@ class Identification:
         """The identified :class:`~lpvff.model.FeedforwardModel` (posterior means; nuisance columns dropped)."""
         post = self.posterior
         return FeedforwardModel(self.spec, {c: post.parameter_function(c) for c in self.spec.columns},
-                                self.rho_range)
+                                self.rho_range, position_range=self.position_range)
 
     def feedforwards(self, rho_bar=0.5) -> dict:
         """The three feedforwards of Section 5.2 for the simulator: ``lti``, ``static_lpv``, ``dynamic_lpv``."""
@@ -356,6 +358,7 @@ def identify(t, u, y, rho, *, spec: ModelSpec | None = None, experiment=None, me
         raise DataError(f"cutoff {cutoff:g} Hz must lie between 0 and the Nyquist frequency {0.5 / Ts:g} Hz")
 
     idx, W, REG, nuis, blocks = [], [], {c: [] for c in spec.columns}, [], []
+    positions, chains = [], []
     increments = noise_model == "increments"
     friction = any(t.regressor in FRICTION for t in spec.terms)
     for k, s in enumerate(parts):
@@ -363,11 +366,13 @@ def identify(t, u, y, rho, *, spec: ModelSpec | None = None, experiment=None, me
         n_e = ts.size
         o = rest_origin(ts, ys)
         if method == "filtered_output":
-            reg = model_regressors(spec, ts, ys, smooth=signals.lowpass(ts, ys, cutoff, order), origin=o)
+            positions.append(signals.lowpass(ts, ys, cutoff, order))
+            reg = model_regressors(spec, ts, ys, smooth=positions[-1], origin=o)
             keep = np.arange(spec.integrations, n_e) if increments else np.arange(n_e)
             wf = ws
         else:
             dev = signals.lowpass(ts, ys - o, cutoff, order)
+            positions.append(dev + o)
             reg = model_regressors(spec, ts, dev + o, smooth=dev + o, origin=o)
             reg = {c: (signals.lowpass(ts, v, cutoff, order) if spec.term(_term_of(spec, c)).order is None else v)
                    for c, v in reg.items()}
@@ -383,6 +388,12 @@ def identify(t, u, y, rho, *, spec: ModelSpec | None = None, experiment=None, me
             keep = keep[_moving(ts, dev + ys[0] if method != "filtered_output" else signals.lowpass(ts, ys, cutoff, order),
                                 stick_fraction)[keep]]
         idx.append(s.start + keep)
+        rows = slice(None) if increments else keep
+        if method == "filtered_output":
+            chains.append(lambda A, rows=rows: A[rows])
+        else:
+            chains.append(lambda A, ts=ts, rows=rows: _columnwise(
+                lambda c: signals.lowpass(ts, c, cutoff, order), A)[rows])
         if increments:
             # full-rate rows go to the estimator; the operator differences and then picks `keep`
             W.append(wf)
@@ -399,6 +410,7 @@ def identify(t, u, y, rho, *, spec: ModelSpec | None = None, experiment=None, me
     proc = Processing(method, float(cutoff), q_used if method == "lowpass" else 1, sig, idx, len(parts),
                       noise_model=noise_model)
     reg = {c: np.concatenate(v) for c, v in REG.items()}
+    reg.update(_sources(spec, t, rho, parts, positions, chains))
     if increments:
         op = IncrementOperator(tuple(blocks), spec.integrations)
         return _fit_increments(spec, rho, reg, np.concatenate(W), op, proc, _rho_range(rho), kernels,
@@ -444,7 +456,8 @@ def _fit_increments(spec, rho, reg, w, op, proc, rho_range, kernels, n_restarts,
     stencil = op.stencil_rows()
     if stencil.size < w.size:
         sub = IncrementOperator.for_stencil(op)
-        return _fit(spec, rho[stencil], {c: v[stencil] for c, v in reg.items()}, w[stencil], proc, rho_range,
+        return _fit(spec, rho[stencil], {c: v.take(stencil) if isinstance(v, SourceRegressor) else v[stencil]
+                                         for c, v in reg.items()}, w[stencil], proc, rho_range,
                     "scalable", kernels, n_restarts, random_state, integrate, noisy=noisy, operator=sub,
                     fitted_rho=rho[np.concatenate([s + k for s, _, k, _ in op.blocks])])
     return _fit(spec, rho, reg, w, proc, rho_range, "scalable", kernels, n_restarts, random_state, integrate,
@@ -496,6 +509,44 @@ class IncrementOperator:
         return float(-self.n * sum(len(keep) * np.log(Ts) for _, _, keep, Ts in self.blocks))
 
 
+def _columnwise(f, A) -> np.ndarray:
+    A = np.asarray(A, dtype=float)
+    return np.column_stack([f(A[:, j]) for j in range(A.shape[1])]) if A.shape[1] else A
+
+
+def _sources(spec, t, rho, parts, positions, chains) -> dict:
+    """:class:`~lpvff.estimator.SourceRegressor` of each force-placed term with a rho-dependent kernel.
+
+    ``positions[k]`` is the (smoothed) position of experiment ``k`` that the regressors were built from,
+    ``chains[k]`` the map of one of its w-domain columns to its fitted rows (filter, rows kept): each
+    basis function of theta times g is integrated n times per experiment and sent down the same path
+    as every other regressor.
+    """
+    names = [term.name for term in spec.terms if term.where == "force" and term.kernel != "constant"]
+    if not names:
+        return {}
+    src = [force_sources(spec, t[s], positions[k], rho[s]) for k, s in enumerate(parts)]
+    n = spec.integrations
+    out = {}
+    for name in names:
+        points = np.concatenate([sk[name][0] for sk in src])
+        g = np.concatenate([sk[name][1] for sk in src])
+
+        def transform(A, parts=parts, chains=chains):
+            A = np.asarray(A, dtype=float)
+            return np.vstack([chains[k](_columnwise(lambda c, s=s: nfold_integral(t[s], c, n), A[s]))
+                              for k, s in enumerate(parts)])
+
+        out[name] = SourceRegressor(points, g, transform)
+    return out
+
+
+def _position_range(spec, y):
+    if any(term.over == "y" for term in spec.terms):
+        return float(np.min(y)), float(np.max(y))
+    return None
+
+
 def _term_of(spec: ModelSpec, column: str) -> str:
     for term in spec.terms:
         if column in term.columns:
@@ -505,8 +556,10 @@ def _term_of(spec: ModelSpec, column: str) -> str:
 
 def _fit_raw(spec, t, y, rho, w, parts, cutoff, sig, solver, kernels, n_restarts, random_state,
              noise_model="w", stick_fraction=STICK_FRACTION):
-    regs = [model_regressors(spec, t[s], y[s], smooth=signals.lowpass(t[s], y[s], cutoff)) for s in parts]
+    smooth = [signals.lowpass(t[s], y[s], cutoff) for s in parts]
+    regs = [model_regressors(spec, t[s], y[s], smooth=smooth[k]) for k, s in enumerate(parts)]
     reg = {c: np.concatenate([r[c] for r in regs]) for c in spec.columns}
+    reg.update(_sources(spec, t, rho, parts, smooth, [lambda A: A] * len(parts)))
     if noise_model == "increments":
         n = spec.integrations
         friction = any(term.regressor in FRICTION for term in spec.terms)
@@ -529,6 +582,13 @@ def _fit_raw(spec, t, y, rho, w, parts, cutoff, sig, solver, kernels, n_restarts
 def _fit(spec, rho, reg, w, proc, rho_range, solver, kernels, n_restarts, random_state, integrate, noisy,
          operator=None, fitted_rho=None):
     ks = dict(kernels) if kernels else default_kernels(rho, spec)
+    sources = {c: v for c, v in reg.items() if isinstance(v, SourceRegressor)}
+    for c, v in sources.items():
+        if not kernels and isinstance(ks.get(c), SquaredExponential):
+            # theta of a force-placed term lives on its own points (rho, or y for "over": "y")
+            ks[c] = default_kernels(v.points, ModelSpec((spec.term(c),)))[c]
+    over_y = [v.points for c, v in sources.items() if spec.term(c).over == "y"]
+    position_range = _position_range(spec, np.concatenate(over_y)) if over_y else None
     for c in reg:
         if c.startswith(NUISANCE) and c not in ks:
             ks[c] = ConstantKernel(1e-6, (1e-16, 1e6))
@@ -543,17 +603,18 @@ def _fit(spec, rho, reg, w, proc, rho_range, solver, kernels, n_restarts, random
                           noise_variance_bounds=(1e-20, 10.0) if noisy else (1e-12, 10.0),
                           n_restarts=n_restarts, random_state=random_state, operator=operator)
     est.fit(rho, reg, w)
+    reg = {c: v.column() if isinstance(v, SourceRegressor) else v for c, v in reg.items()}
     if operator is not None:
         # the estimator saw the increments: the Identification's data are those it fitted
         w, reg, rho = est.w_ * est.w_scale_, {c: operator(np.asarray(v)[:, None])[:, 0] for c, v in reg.items()}, fitted_rho
     mixture = None
     se = [c for c in spec.columns if isinstance(est.kernels.get(c), SquaredExponential)]
-    if integrate and noisy and len(se) == 1 and np.ndim(rho) == 1:
+    if integrate and noisy and len(se) == 1 and np.ndim(rho) == 1 and not sources:
         # the length scale is poorly determined where the record hardly excites the term:
         # integrate it out rather than plug in its most likely value (chapter 6)
         mixture = _drop_interpolants(
             integrate_length_scale(est, est.rho_, est_regressors, est_w, se[0], n_grid=LENGTH_SCALE_GRID))
-    return Identification(spec, est, mixture, proc, rho_range, rho, w, reg)
+    return Identification(spec, est, mixture, proc, rho_range, rho, w, reg, position_range)
 
 
 def _drop_interpolants(mixture: LengthScaleMixture) -> LengthScaleMixture:
@@ -631,8 +692,9 @@ def fit_quality(ident: Identification) -> dict:
     spread = {}
     if np.ndim(ident.rho) == 1:
         grid = ident.grid(101)
+        forced = {term.name for term in ident.spec.terms if term.where == "force"}
         for c in ident.spec.columns:
-            if isinstance(est.kernels.get(c), SquaredExponential):
+            if isinstance(est.kernels.get(c), SquaredExponential) and c not in forced:
                 m, sd = ident.theta(c, grid, return_std=True)
                 ok = excitation(ident, c, grid) >= WEAK_EXCITATION
                 spread[c] = float(np.median(sd[ok] / np.maximum(np.abs(m[ok]), 1e-300))) if ok.any() else None
@@ -668,15 +730,22 @@ def to_json(ident: Identification, n: int | None = None) -> dict:
     est = ident.estimator
     model = ident.model
     out = {}
+    over_y = [c for term in ident.spec.terms if term.over == "y" for c in term.columns]
+    on_rho = [c for c in ident.spec.columns if c not in over_y]
+    if over_y and ident.position_range is not None:
+        # theta of the terms over the position, on the position's own grid
+        y = np.linspace(*ident.position_range, 101)
+        out["theta_over_y"] = {"y": y.tolist(), **{c: ident.theta(c, y).tolist() for c in over_y}}
     if np.ndim(ident.rho) == 1:
         rho = ident.grid(101)
         out["rho"] = rho.tolist()
         out["theta"], out["theta_std"] = {}, {}
-        for c in ident.spec.columns:
+        for c in on_rho:
             m, sd = ident.theta(c, rho, return_std=True)
             out["theta"][c], out["theta_std"][c] = m.tolist(), sd.tolist()
-        exc = {c: excitation(ident, c, rho) for c in ident.spec.columns
-               if isinstance(est.kernels.get(c), SquaredExponential)}
+        forced = {term.name for term in ident.spec.terms if term.where == "force"}
+        exc = {c: excitation(ident, c, rho) for c in on_rho
+               if isinstance(est.kernels.get(c), SquaredExponential) and c not in forced}
         out["excitation"] = {c: e.tolist() for c, e in exc.items()}
         out["weakly_excited"] = {c: _weak_ranges(rho, e) for c, e in exc.items()}
         if "snap" in exc:
@@ -687,7 +756,7 @@ def to_json(ident: Identification, n: int | None = None) -> dict:
         mesh = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, d)
         out["rho"] = mesh.tolist()
         out["theta"], out["theta_std"] = {}, {}
-        for c in ident.spec.columns:
+        for c in on_rho:
             m, sd = ident.theta(c, mesh, return_std=True)
             out["theta"][c], out["theta_std"][c] = m.tolist(), sd.tolist()
     out.update({

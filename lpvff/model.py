@@ -47,12 +47,18 @@ from .functions import ParameterFunction
 
 DERIVATIVES = {"integral": -1, "position": 0, "velocity": 1, "acceleration": 2}
 """Regressors that are derivatives of x (order -1 is the integral)."""
-FORCES = ("coulomb", "offset", "cogging", "viscous_positive", "coulomb_positive", "legendre")
+FORCES = ("coulomb", "offset", "cogging", "viscous_positive", "coulomb_positive", "legendre", "sinusoid")
 """Regressors that are forces entered in w as their n-fold integral."""
+FORCE_PLACED = ("offset", "coulomb", "velocity")
+"""Regressors ``g`` a term may carry with ``"where": "force"``: theta(rho) g before the n-fold integral."""
+WHERE = ("w", "force")
+OVER = ("rho", "y")
+ROLES = ("feedforward", "nuisance")
 KERNELS = ("constant", "se", "polynomial")
 NOISE_MODELS = ("w", "increments")
 FRICTION = ("coulomb", "coulomb_positive", "viscous_positive")
-TERM_KEYS = {"name", "regressor", "kernel", "period", "smoothing", "degree", "center", "scale"}
+TERM_KEYS = {"name", "regressor", "kernel", "period", "smoothing", "degree", "center", "scale", "where", "over",
+             "role", "frequency"}
 MODEL_FORMAT = "lpvff-model"
 MODEL_VERSION = 1
 MAX_MODEL_BYTES = 50_000_000
@@ -71,6 +77,10 @@ class Term:
     degree: int = 0                      # legendre
     center: float = 0.0                  # legendre
     scale: float = 1.0                   # legendre
+    where: str = "w"                     # "w": theta(rho) psi x in w; "force": I^n [theta(rho) g]
+    over: str = "rho"                    # what theta of a force-placed term is a function of
+    role: str = "feedforward"            # "nuisance": fitted, left out of the feedforward
+    frequency: float | None = None       # sinusoid [Hz]
 
     def __post_init__(self):
         where = f"term '{self.name}'"
@@ -94,11 +104,29 @@ class Term:
             raise LpvffError(f"{where}: scale must be positive")
         if not (np.isfinite(self.smoothing) and self.smoothing >= 0):
             raise LpvffError(f"{where}: smoothing must be a non-negative number")
+        for key, allowed in (("where", WHERE), ("over", OVER), ("role", ROLES)):
+            if getattr(self, key) not in allowed:
+                raise LpvffError(f"{where}: '{key}' must be one of {', '.join(allowed)}, "
+                                 f"got {getattr(self, key)!r}")
+        if self.where == "force" and self.regressor not in FORCE_PLACED:
+            raise LpvffError(f"{where}: \"where\": \"force\" takes the regressors "
+                             f"{', '.join(FORCE_PLACED)}, not {self.regressor!r}")
+        if self.over == "y" and self.where != "force":
+            raise LpvffError(f"{where}: \"over\": \"y\" needs \"where\": \"force\"")
+        if self.where == "w" and self.regressor in FORCES and self.kernel != "constant":
+            raise LpvffError(f"{where}: a rho-dependent kernel on '{self.regressor}' in w would multiply its "
+                             "n-fold integral, not the force; declare it with \"where\": \"force\"")
+        if self.regressor == "sinusoid":
+            if self.frequency is None or not (np.isfinite(self.frequency) and self.frequency > 0):
+                raise LpvffError(f"{where}: the sinusoid regressor needs a positive 'frequency' [Hz]")
+            if self.role != "nuisance":
+                raise LpvffError(f"{where}: a sinusoid in time is no feedforward; declare it "
+                                 "\"role\": \"nuisance\"")
 
     @property
     def columns(self) -> tuple[str, ...]:
         """The parameters this term carries (estimator blocks): one, or sin/cos, or one per degree."""
-        if self.regressor == "cogging":
+        if self.regressor in ("cogging", "sinusoid"):
             return (f"{self.name}_sin", f"{self.name}_cos")
         if self.regressor == "legendre":
             return tuple(f"{self.name}_p{k}" for k in range(1, int(self.degree) + 1))
@@ -106,8 +134,12 @@ class Term:
 
     @property
     def order(self) -> int | None:
-        """Derivative order of a derivative regressor, None for a force."""
-        return DERIVATIVES.get(self.regressor)
+        """Derivative order of a derivative regressor, None for a force (or a force-placed term)."""
+        return None if self.where == "force" else DERIVATIVES.get(self.regressor)
+
+    @property
+    def nuisance(self) -> bool:
+        return self.role == "nuisance"
 
     def to_dict(self) -> dict:
         d = {"name": self.name, "regressor": self.regressor, "kernel": self.kernel}
@@ -117,6 +149,14 @@ class Term:
             d["smoothing"] = float(self.smoothing)
         if self.regressor == "legendre" or self.kernel == "polynomial":
             d.update(degree=int(self.degree), center=float(self.center), scale=float(self.scale))
+        if self.where != "w":
+            d["where"] = self.where
+        if self.over != "rho":
+            d["over"] = self.over
+        if self.role != "feedforward":
+            d["role"] = self.role
+        if self.frequency is not None:
+            d["frequency"] = float(self.frequency)
         return d
 
     @classmethod
@@ -134,7 +174,12 @@ class Term:
         kw = {"name": d["name"], "regressor": d["regressor"], "kernel": d.get("kernel", "constant")}
         if not isinstance(kw["kernel"], str):
             raise LpvffError(f"{where}.kernel: expected a string")
-        for key in ("period", "smoothing", "center", "scale", "degree"):
+        for key in ("where", "over", "role"):
+            if key in d:
+                if not isinstance(d[key], str):
+                    raise LpvffError(f"{where}.{key}: expected a string")
+                kw[key] = d[key]
+        for key in ("period", "smoothing", "center", "scale", "degree", "frequency"):
             if key in d:
                 v = d[key]
                 if isinstance(v, bool) or not isinstance(v, (int, float)) or not np.isfinite(v):
@@ -266,8 +311,9 @@ def _read_json(path, what: str):
 
 
 # --------------------------------------------------------------- forcing functions
-def force_columns(term: Term, x, v) -> list[np.ndarray]:
-    """The force(s) a forcing term applies, as functions of position ``x`` and velocity ``v``."""
+def force_columns(term: Term, x, v, t=None) -> list[np.ndarray]:
+    """The force(s) a forcing term applies, as functions of position ``x`` and velocity ``v`` (and time
+    ``t`` for ``sinusoid``); for a force-placed term its ``g`` (``offset`` 1, ``coulomb``, ``velocity``)."""
     x = np.asarray(x, dtype=float)
     v = np.asarray(v, dtype=float)
     reg = term.regressor
@@ -275,6 +321,13 @@ def force_columns(term: Term, x, v) -> list[np.ndarray]:
         # a velocity below 1e-3 of the largest counts as rest: the sign of a measured (noisy) zero is noise
         vmax = float(np.max(np.abs(v))) if v.size else 0.0
         v = np.where(np.abs(v) > 1e-3 * vmax, v, 0.0)
+    if term.where == "force" and reg == "velocity":
+        return [v]
+    if reg == "sinusoid":
+        if t is None:
+            raise LpvffError(f"term '{term.name}': the sinusoid regressor needs the time")
+        arg = 2 * np.pi * term.frequency * np.asarray(t, dtype=float)
+        return [np.sin(arg), np.cos(arg)]
     if reg == "coulomb":
         return [np.tanh(v / term.smoothing) if term.smoothing > 0 else np.sign(v)]
     if reg == "offset":
@@ -338,8 +391,30 @@ def regressors(spec: ModelSpec, t, x, *, smooth: np.ndarray | None = None, origi
         else:
             if v is None:
                 v = signals.derivative(t, xs, 1)
-            for col, f in zip(term.columns, force_columns(term, xs, v)):
+            for col, f in zip(term.columns, force_columns(term, xs, v, t)):
                 out[col] = nfold_integral(t, f, spec.integrations)
+    return out
+
+
+def force_sources(spec: ModelSpec, t, x, rho, *, smooth: np.ndarray | None = None) -> dict:
+    """What a force-placed term with a rho-dependent parameter integrates: ``{column: (points, g)}``.
+
+    Its w column is ``I^n [theta(points) g]`` (``points`` the scheduling variable ``rho``, or the
+    position ``x`` itself for ``"over": "y"``), linear in the weights of a basis expansion of theta:
+    each basis function times ``g`` is integrated (:func:`nfold_integral`) like the force itself.
+    Constant force-placed terms need no source: :func:`regressors` gives their column.
+    """
+    t = np.asarray(t, dtype=float)
+    xs = _shift(t, x if smooth is None else smooth, spec.delay)
+    v = None
+    out = {}
+    for term in spec.terms:
+        if term.where != "force" or term.kernel == "constant":
+            continue
+        if v is None:
+            v = signals.derivative(t, xs, 1)
+        (g,) = force_columns(term, xs, v, t)
+        out[term.name] = (xs.copy() if term.over == "y" else np.asarray(rho, dtype=float), g)
     return out
 
 
@@ -443,13 +518,14 @@ class FeedforwardModel:
     parameters: Mapping[str, ParameterFunction]
     rho_range: tuple
     extra: Mapping = field(default_factory=dict, compare=False)
+    position_range: tuple | None = None     # range of y the "over": "y" terms were fitted on
 
     def __post_init__(self):
         missing = [c for c in self.spec.columns if c not in self.parameters]
         if missing:
             raise LpvffError(f"the model has no parameters for {', '.join(missing)}")
-        dims = {p.dim for p in self.parameters.values()}
-        if len(dims) != 1:
+        dims = {self.parameters[c].dim for t in self.spec.terms if t.over != "y" for c in t.columns}
+        if len(dims) > 1:
             raise LpvffError("the parameters depend on different numbers of scheduling variables")
         for t in self.spec.terms:
             if t.kernel == "constant" and not all(self.parameters[c].is_constant for c in t.columns):
@@ -457,7 +533,8 @@ class FeedforwardModel:
 
     @property
     def dim(self) -> int:
-        return next(iter(self.parameters.values())).dim
+        over_rho = [c for t in self.spec.terms if t.over != "y" for c in t.columns]
+        return self.parameters[over_rho[0]].dim if over_rho else 1
 
     def theta(self, name: str, rho, derivative=0) -> np.ndarray:
         if name not in self.parameters:
@@ -495,6 +572,19 @@ class FeedforwardModel:
         out, cache = {}, {}
         total = np.zeros(ref.t.size)
         for term in self.spec.terms:
+            if term.nuisance:
+                continue
+            if term.where == "force":
+                # the parameter acts on the force itself: theta(rho(r)) g(r), exact, no chain rule
+                pf = self.parameters[term.name]
+                at = ref.R[0] if term.over == "y" else rho
+                if variant == "lti" and term.over != "y":
+                    pf = pf.frozen(rho_bar if rho_bar is not None
+                                   else np.mean(np.asarray(self.rho_range, float), axis=-1))
+                (g,) = force_columns(term, ref.R[0], ref.R[1])
+                out[term.name] = pf(at) * g
+                total = total + out[term.name]
+                continue
             u = np.zeros(ref.t.size)
             for col, seq in zip(term.columns, _term_derivatives(term, self.spec, ref, cache)):
                 pf = self.parameters[col]
@@ -521,9 +611,12 @@ class FeedforwardModel:
     # ---------------------------------------------------------------- files
     def to_dict(self) -> dict:
         rr = self.rho_range
-        return {"format": MODEL_FORMAT, "version": MODEL_VERSION, "spec": self.spec.to_dict(),
-                "rho_range": [list(map(float, r)) for r in rr] if self.dim > 1 else [float(rr[0]), float(rr[1])],
-                "parameters": {k: p.to_dict() for k, p in self.parameters.items()}}
+        out = {"format": MODEL_FORMAT, "version": MODEL_VERSION, "spec": self.spec.to_dict(),
+               "rho_range": [list(map(float, r)) for r in rr] if self.dim > 1 else [float(rr[0]), float(rr[1])],
+               "parameters": {k: p.to_dict() for k, p in self.parameters.items()}}
+        if self.position_range is not None:
+            out["position_range"] = [float(self.position_range[0]), float(self.position_range[1])]
+        return out
 
     @classmethod
     def from_dict(cls, d, where: str = "model") -> "FeedforwardModel":
@@ -553,12 +646,23 @@ class FeedforwardModel:
         unknown = set(params) - set(spec.columns)
         if unknown:
             raise LpvffError(f"{where}.parameters: {', '.join(sorted(unknown))} belong to no term of the spec")
-        pfs = {c: functions.from_dict(params[c], f"{where}.parameters.{c}", dim) if c in params else None
-               for c in spec.columns}
+        over_y = {c for t in spec.terms if t.over == "y" for c in t.columns}
+        pfs = {c: functions.from_dict(params[c], f"{where}.parameters.{c}", 1 if c in over_y else dim)
+               if c in params else None for c in spec.columns}
         missing = [c for c, p in pfs.items() if p is None]
         if missing:
             raise LpvffError(f"{where}.parameters: missing {', '.join(missing)}")
-        return cls(spec, pfs, rho_range)
+        pr = d.get("position_range")
+        if pr is not None:
+            try:
+                pr = tuple(float(v) for v in pr)
+            except (TypeError, ValueError):
+                pr = ()
+            if len(pr) != 2 or not (np.all(np.isfinite(pr)) and pr[1] >= pr[0]):
+                raise LpvffError(f"{where}.position_range: expected [low, high] of the position")
+        if over_y and pr is None and not all(pfs[c].is_constant for c in over_y):
+            raise LpvffError(f"{where}.position_range: a term over y needs [low, high] of the position")
+        return cls(spec, pfs, rho_range, position_range=pr)
 
     # ---------------------------------------------------------------- tables
     def export_table(self, points: int | None = None) -> tuple[list[str], np.ndarray, float]:
@@ -575,13 +679,20 @@ class FeedforwardModel:
             raise LpvffError("a table needs at least 2 points")
         if points ** d > 5_000_000:
             raise LpvffError(f"{points}^{d} rows is too large a table")
+        over_y = {c for t in self.spec.terms if t.over == "y" for c in t.columns
+                  if not (self.position_range is None and self.parameters[c].is_constant)}
+        rows = points if d == 1 else points ** d
         if d == 1:
             lo, hi = self.rho_range
             grid = np.linspace(lo, hi, points)
             cols, data = ["rho"], [grid]
             err = 0.0
             mid = (grid[1:] + grid[:-1]) / 2
+            if over_y:
+                cols, data, err = _export_over_y(self, points, rows, over_y, cols, data)
             for name, pf in self.parameters.items():
+                if name in over_y:
+                    continue
                 vals = [pf(grid, k) for k in range(3)]
                 cols += [name, f"{name}_d1", f"{name}_d2"]
                 data += vals
@@ -597,7 +708,11 @@ class FeedforwardModel:
         mids = [(a[1:] + a[:-1]) / 2 for a in axes]
         mmesh = np.stack(np.meshgrid(*mids, indexing="ij"), axis=-1).reshape(-1, d)
         err = 0.0
+        if over_y:
+            cols, data, err = _export_over_y(self, points, rows, over_y, cols, data)
         for name, pf in self.parameters.items():
+            if name in over_y:
+                continue
             value, grad, hess = pf.jet(mesh)
             cols.append(name)
             data.append(value)
@@ -617,6 +732,26 @@ class FeedforwardModel:
             scale = max(float(np.max(np.abs(value))), 1e-300)
             err = max(err, float(np.max(np.abs(corners.reshape(-1) - exact))) / scale)
         return cols, np.column_stack(data), err
+
+
+def _export_over_y(self, points, rows, names, cols, data):
+    """Columns ``y`` and ``<name>, <name>_d1, <name>_d2`` of the terms over the position: ``points``
+    equally spaced positions over :attr:`FeedforwardModel.position_range`, repeated to ``rows``."""
+    lo, hi = self.position_range
+    grid = np.linspace(lo, hi, points)
+    mid = (grid[1:] + grid[:-1]) / 2
+    reps = rows // points
+    cols, data, err = cols + ["y"], data + [np.tile(grid, reps)], 0.0
+    for name in sorted(names):
+        pf = self.parameters[name]
+        vals = [pf(grid, k) for k in range(3)]
+        cols += [name, f"{name}_d1", f"{name}_d2"]
+        data += [np.tile(v, reps) for v in vals]
+        scale = max(float(np.max(np.abs(vals[0]))), 1e-300)
+        err = max(err, float(np.max(np.abs((vals[0][1:] + vals[0][:-1]) / 2 - pf(mid, 0)))) / scale)
+    return cols, data, err
+
+
 
 
 @dataclass(frozen=True)
@@ -640,6 +775,8 @@ class SampledFeedforward:
         if self.variant not in VARIANTS:
             raise LpvffError(f"variant must be one of {VARIANTS}, got {self.variant!r}")
         for term in self.model.spec.terms:
+            if term.where == "force" or term.nuisance:
+                continue
             varying = not all(self.model.parameters[c].is_constant for c in term.columns)
             if varying and self.variant == "dynamic" and (term.order is None or term.order < 1) \
                     and not (term.order == 0 and self.origin is not None):
@@ -653,6 +790,15 @@ class SampledFeedforward:
         rho, drho, ddrho = P
         u = np.zeros(R.shape[1])
         for term in model.spec.terms:
+            if term.nuisance:
+                continue
+            if term.where == "force":
+                pf = model.parameters[term.name]
+                if self.variant == "lti" and term.over != "y":
+                    pf = pf.frozen(self.rho_bar if self.rho_bar is not None
+                                   else np.mean(np.asarray(model.rho_range, float), axis=-1))
+                u = u + pf(R[0] if term.over == "y" else rho) * force_columns(term, R[0], R[1])[0]
+                continue
             m = term.order
             for k, col in enumerate(term.columns):
                 pf = model.parameters[col]

@@ -184,3 +184,75 @@ def test_representer_jet_in_one_pass_equals_the_derivative_kernels():
     x = np.linspace(-0.2, 1.2, 5000)
     for fast, generic in zip(r.jet(x), ParameterFunction.jet(r, x)):
         np.testing.assert_allclose(fast, generic, rtol=1e-12, atol=1e-12 * np.max(np.abs(generic)))
+
+
+# ------------------------------------------------- forces inside the integral ("where": "force")
+def _pose_force(x):
+    """A force over the position of no parametric family the model knows: a spring plus a bump [N]."""
+    return 0.15 * (x - 0.5) / 0.3 + 0.1 * np.exp(-0.5 * ((x - 0.42) / 0.05) ** 2)
+
+
+def test_rho_dependent_kernel_on_a_force_in_w_is_refused_naming_the_fix():
+    for reg in ("offset", "coulomb"):
+        with pytest.raises(LpvffError, match='"where": "force"') as info:
+            Term.from_dict({"name": "g", "regressor": reg, "kernel": "se"})
+        assert "\n" not in str(info.value)
+    with pytest.raises(LpvffError, match="where"):
+        Term.from_dict({"name": "g", "regressor": "acceleration", "where": "force"})
+    with pytest.raises(LpvffError, match="nuisance"):
+        Term.from_dict({"name": "d", "regressor": "sinusoid", "frequency": 0.3})
+    with pytest.raises(LpvffError, match="frequency"):
+        Term.from_dict({"name": "d", "regressor": "sinusoid", "role": "nuisance"})
+
+
+def _force_model():
+    """Paper terms with an SE-like snap, plus a force-placed term over y, built by hand."""
+    basis = HilbertBasis(0.5, 0.6, 24)
+    rng = np.random.default_rng(1)
+    a = rng.normal(size=24) / (1 + np.arange(24)) ** 2
+    spec = ModelSpec.from_dict({"terms": [
+        {"name": "velocity", "regressor": "integral"}, {"name": "acceleration", "regressor": "position"},
+        {"name": "snap", "regressor": "acceleration", "kernel": "se"},
+        {"name": "pose", "regressor": "offset", "where": "force", "over": "y", "kernel": "se"},
+        {"name": "fric", "regressor": "coulomb", "where": "force", "kernel": "se"},
+        {"name": "dist", "regressor": "sinusoid", "frequency": 0.3, "role": "nuisance"}]})
+    params = {"velocity": constant(0.01), "acceleration": constant(1.5),
+              "snap": BasisExpansion(basis, 1e-5 * a), "pose": BasisExpansion(basis, 0.1 * a),
+              "fric": BasisExpansion(basis, 0.05 * a[::-1]), "dist_sin": constant(0.05), "dist_cos": constant(0.0)}
+    return FeedforwardModel(spec, params, (0.0, 1.0), position_range=(0.0, 1.0))
+
+
+def test_force_placed_terms_feedforward_is_theta_times_g_and_the_total_stays_exact(tmp_path):
+    """u_ff of a model with w-domain and force-placed terms equals the second derivative, by fine
+    central differences, of w_ff = 0.01 int r + 1.5 r + snap(r) r'' computed here, plus the force-placed
+    terms evaluated directly (their w column is I^2 of the force, so d2/dt2 gives the force back);
+    the nuisance sinusoid is not in the feedforward; the model file round-trips."""
+    model = _force_model()
+    t = np.linspace(1.0, 2.5, 301)
+    R = TRAJ(t, 4)
+    ref = Reference(t, R, R[:3].copy())
+    out = model.force(ref)
+    assert "dist" not in out
+    pf = model.parameters
+    assert np.allclose(out["pose"], pf["pose"](R[0]) * 1.0)
+    assert np.allclose(out["fric"], pf["fric"](R[0]) * np.sign(R[1]))
+    h = 1e-4
+
+    def w_ff(tt):
+        Rt = TRAJ(tt, 4)
+        return 1.5 * Rt[0] + pf["snap"](Rt[0]) * Rt[2]
+
+    num = (w_ff(t + h) - 2 * w_ff(t) + w_ff(t - h)) / h**2 + 0.01 * R[1]
+    direct = num + pf["pose"](R[0]) + pf["fric"](R[0]) * np.sign(R[1])
+    assert np.max(np.abs(out["u_ff"] - direct)) < 1e-6 * np.max(np.abs(direct))
+    # the simulator's pointwise feedforward agrees (no integral of the reference needed)
+    sampled = model.for_simulation("dynamic", origin=float(R[0][0])).force(R, R[:3])
+    assert np.allclose(sampled, out["u_ff"], rtol=0, atol=1e-9 * np.max(np.abs(direct)))
+    path = tmp_path / "m.json"
+    path.write_text(json.dumps({"model": model.to_dict()}))
+    back = load_model(path)
+    assert back.spec == model.spec and back.position_range == (0.0, 1.0)
+    assert np.array_equal(back.force(ref)["u_ff"], out["u_ff"])
+    cols, rows, _ = back.export_table(11)
+    assert "y" in cols and "pose_d1" in cols
+    assert np.allclose(rows[:, cols.index("pose")], pf["pose"](rows[:, cols.index("y")]))
