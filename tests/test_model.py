@@ -256,3 +256,68 @@ def test_force_placed_terms_feedforward_is_theta_times_g_and_the_total_stays_exa
     cols, rows, _ = back.export_table(11)
     assert "y" in cols and "pose_d1" in cols
     assert np.allclose(rows[:, cols.index("pose")], pf["pose"](rows[:, cols.index("y")]))
+
+
+def _axis(disturbance, targets=(0.2, 0.8, 0.3, 0.7, 0.2), seed=0):
+    """The benchmark's two-mass axis under its controller, feedback only, 1e-8 m position noise."""
+    from lpvff.dataio import Record
+    from lpvff.simulation import simulate
+    from lpvff.trajectory import Bounds, multi_move
+
+    s = BenchmarkSettings()
+    traj = multi_move(list(targets), Bounds(0.5, 1.0, 4.0, 16.0), Ts=s.Ts, dwell=0.2)
+    n = int(round(traj.duration / s.Ts)) + 1
+    d = simulate(traj, None, controller=s.controller, Ts=s.Ts, substeps=s.substeps, disturbance=disturbance,
+                 noise=1e-8 * np.random.default_rng(seed).standard_normal(n))
+    return Record(**d.as_columns()), s
+
+
+def _paper_terms():
+    return [{"name": "velocity", "regressor": "integral"}, {"name": "acceleration", "regressor": "position"},
+            {"name": "snap", "regressor": "acceleration", "kernel": "se"}]
+
+
+def test_a_force_over_the_position_is_learned_inside_the_integral_and_compensated():
+    """A spring plus a Gaussian bump on the motor mass: identify with a force-placed SE term over y
+    recovers it over the travel (measured: 0.06 % of its peak), and on a reference the fit never saw
+    the closed-loop tracking error falls >= 100x against the paper's model (measured: ~4e4x)."""
+    from lpvff.identification import identify
+    from lpvff.simulation import simulate
+    from lpvff.trajectory import Bounds, multi_move
+
+    dist = lambda t, x: _pose_force(x[0])
+    record, s = _axis(dist)
+    spec = ModelSpec.from_dict({"terms": _paper_terms() + [
+        {"name": "pose", "regressor": "offset", "where": "force", "over": "y", "kernel": "se"}]})
+    ident = identify(record.t, record.u, record.y, record.rho, spec=spec)
+    x = np.linspace(0.2, 0.8, 121)
+    err = ident.model.theta("pose", x) + _pose_force(x)        # the loop must supply minus the force
+    assert np.max(np.abs(err)) < 0.03 * np.max(np.abs(_pose_force(x)))
+    base = identify(record.t, record.u, record.y, record.rho)
+    new = multi_move([0.25, 0.75, 0.35, 0.65], Bounds(0.4, 0.9, 4.0, 16.0), Ts=s.Ts, dwell=0.3)
+    e = [simulate(new, m.for_simulation("dynamic"), controller=s.controller, Ts=s.Ts, substeps=s.substeps,
+                  disturbance=dist).rms_error() for m in (base.model, ident.model)]
+    assert e[0] > 100 * e[1]
+
+
+def test_a_disturbance_at_a_fixed_frequency_is_a_nuisance_term():
+    """0.05 N at 0.3 Hz, not a function of the motion: without a term for it theta_snap is far off
+    (measured: 100 %); fitted as a nuisance sinusoid it is within 5 % (measured 0.02 %), the nuisance
+    amplitude and phase are the disturbance's, and the feedforward leaves it out."""
+    from lpvff.identification import identify
+    from lpvff.plant import TwoMassSpringDamper
+
+    record, _ = _axis(lambda t, x: 0.05 * np.sin(2 * np.pi * 0.3 * t + 0.4) * np.ones(x.shape[1]))
+    g = np.linspace(0.25, 0.75, 11)
+    true = TwoMassSpringDamper().theta_snap(g)
+    off = identify(record.t, record.u, record.y, record.rho).theta("snap", g)
+    assert np.max(np.abs(off / true - 1)) > 0.5
+    spec = ModelSpec.from_dict({"terms": _paper_terms() + [
+        {"name": "dist", "regressor": "sinusoid", "frequency": 0.3, "role": "nuisance"}]})
+    ident = identify(record.t, record.u, record.y, record.rho, spec=spec)
+    assert np.max(np.abs(ident.theta("snap", g) / true - 1)) < 0.05
+    # u = ... - d: sin(a + 0.4) = sin a cos 0.4 + cos a sin 0.4
+    assert ident.theta("dist_sin", g[:1])[0] == pytest.approx(-0.05 * np.cos(0.4), rel=0.01)
+    assert ident.theta("dist_cos", g[:1])[0] == pytest.approx(-0.05 * np.sin(0.4), rel=0.01)
+    ref = Reference(record.t, np.array([record.r, *np.zeros((4, record.n))]), np.array([record.rho] * 3))
+    assert "dist" not in ident.model.force(ref)
