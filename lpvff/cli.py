@@ -31,7 +31,7 @@ from lpvff.dataio import (Record, check_json_depth, check_output_path, check_rho
                           load_reference)
 from lpvff.errors import DataError, LpvffError
 from lpvff.faults import screen
-from lpvff.identification import WEAK_EXCITATION, identify_record
+from lpvff.identification import identify_record
 from lpvff.model import ModelSpec, Reference, load_model
 from lpvff.progress import Progress
 from lpvff.signals import lowpass

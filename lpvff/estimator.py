@@ -64,18 +64,6 @@ REDUCER = None
 :meth:`WeightStatistics.from_samples` (:func:`lpvff.distributed.reduction_on` sets it)."""
 
 
-def _r_factor(H: np.ndarray, w: np.ndarray, chunk: int = 8192):
-    """``R``, ``Q^T w`` and ``||w - Q Q^T w||^2`` of ``H = Q R`` without forming Q.
-
-    A blocked ("tall-skinny") QR of ``[H | w]`` (:class:`WeightStatistics`, block by block);
-    memory stays O(chunk P + P^2).
-    """
-    st = WeightStatistics(H.shape[1])
-    for i in range(0, H.shape[0], chunk):
-        st.update(H[i:i + chunk], w[i:i + chunk])
-    return st.R, st.z, st.r0
-
-
 class WeightStatistics:
     """Sufficient statistics of a weight-space fit ``w = H a + e``: what the likelihood needs of the data.
 

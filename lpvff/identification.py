@@ -202,9 +202,6 @@ class Identification:
     def theta_acceleration(self) -> float:
         return float(self.theta("acceleration", self.rho[:1])[0])
 
-    def snap_function(self):
-        return self.posterior.parameter_function("snap")
-
     @property
     def cutoff(self):
         return self.processing.cutoff_hz

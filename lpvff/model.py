@@ -486,21 +486,12 @@ class Reference:
     """A reference for the feedforward: ``t``, ``r`` and its derivatives, ``rho`` and its derivatives.
 
     ``R`` is (5, N): r, r', r'', r''', r''''.  ``P`` is (3, N) or (3, N, d): rho, rho', rho''.
-    :meth:`from_trajectory` takes them exactly from a planned trajectory, :meth:`from_samples`
-    differentiates a sampled reference (central differences).
+    :meth:`from_samples` differentiates a sampled reference (central differences).
     """
 
     t: np.ndarray
     R: np.ndarray
     P: np.ndarray
-
-    @classmethod
-    def from_trajectory(cls, trajectory, t=None, Ts: float | None = None, rho_is_reference: bool = True):
-        if t is None:
-            t = trajectory.sample(Ts)[0]
-        t = np.asarray(t, dtype=float)
-        R = np.asarray(trajectory(t, 4), dtype=float)
-        return cls(t, R, R[:3].copy())
 
     @classmethod
     def from_samples(cls, t, r, rho=None) -> "Reference":
