@@ -79,17 +79,27 @@ def lowpass(t, x, cutoff: float | None, order: int = 4) -> np.ndarray:
     # scipy.signal takes about 1 s to import: only the commands that filter pay for it
     from scipy import signal
 
-    return signal.sosfiltfilt(_butter(int(order), float(cutoff) / fs), x)
+    sos, zi, edge = _butter(int(order), float(cutoff) / fs)
+    if x.ndim != 1 or x.size <= edge:
+        return signal.sosfiltfilt(sos, x)          # scipy's own checks and messages
+    # scipy's sosfiltfilt (odd extension by 3 (2 sections + 1) samples, forward and backward passes
+    # started at the steady state of the ends), with the design and its initial state computed once
+    ext = np.concatenate((2 * x[:1] - x[edge:0:-1], x, 2 * x[-1:] - x[-2:-(edge + 2):-1]))
+    y, _ = signal.sosfilt(sos, ext, zi=zi * ext[:1])
+    y, _ = signal.sosfilt(sos, y[::-1], zi=zi * y[-1:])
+    return y[::-1][edge:-edge]
 
 
 @lru_cache(maxsize=64)
-def _butter(order: int, fraction: float) -> np.ndarray:
-    """Second-order sections of the Butterworth low-pass at ``fraction`` of the sample rate (cached:
-    a record of many experiments filters each with the same design; designing costs 2 ms)."""
+def _butter(order: int, fraction: float):
+    """``(sos, zi, edge)`` of the Butterworth low-pass at ``fraction`` of the sample rate, cached: a
+    record of many experiments filters each with the same design (designing it and its initial
+    state costs about 2 ms, filtering 3000 samples 0.2 ms)."""
     from scipy import signal
 
     sos = signal.butter(order, fraction, fs=1.0, output="sos")
-    return sos
+    ntaps = 2 * sos.shape[0] + 1 - min(int((sos[:, 2] == 0).sum()), int((sos[:, 5] == 0).sum()))
+    return sos, signal.sosfilt_zi(sos), 3 * ntaps
 
 
 def derivative(t, x, order: int = 1) -> np.ndarray:

@@ -32,3 +32,18 @@ def test_lowpass_rejects_cutoff_above_nyquist():
     t = np.linspace(0, 1, 1001)
     with pytest.raises(ValueError, match="Nyquist"):
         signals.lowpass(t, t, 600.0)
+
+
+def test_lowpass_equals_scipys_sosfiltfilt_bit_for_bit():
+    """lowpass caches the design and its initial state; the filtering is scipy's sosfiltfilt."""
+    from scipy import signal as sps
+
+    from lpvff.signals import lowpass
+
+    rng = np.random.default_rng(4)
+    for n in (50, 3000, 100_001):
+        t = np.arange(n) * 1e-3
+        x = np.cumsum(rng.standard_normal(n))
+        for cutoff, order in ((10.0, 4), (123.0, 2), (3.3, 6)):
+            sos = sps.butter(order, cutoff, fs=1e3, output="sos")
+            np.testing.assert_array_equal(lowpass(t, x, cutoff, order), sps.sosfiltfilt(sos, x))
