@@ -5,10 +5,10 @@ A weight-space fit needs of the data only their :class:`~lpvff.estimator.WeightS
 triangular factor of ``[H | w]``, the sums of squares and the rho range). Disjoint rows reduce
 independently, and :meth:`~lpvff.estimator.WeightStatistics.merge` combines two reductions in any
 order. :func:`reduction_on` installs a reducer that cuts the rows into parts, reduces each part on a
-worker (:meth:`~lpvff.estimator.WeightStatistics.from_samples`), and merges the parts pairwise as a
-binary tree on the workers; the estimator's hyperparameter search then runs in this process on the
-merged statistics, which are a few hundred numbers squared. The result equals the in-process one to
-round-off (the QR factors merge in another order).
+worker (:meth:`~lpvff.estimator.WeightStatistics.from_samples`), and merges the parts on the
+workers in the order of the in-process reduction's binary counter; the estimator's hyperparameter
+search then runs in this process on the merged statistics, which are a few hundred numbers
+squared. The statistics equal the in-process ones bit for bit (:func:`reduce_on`).
 
 dask is imported only here, and only when a cluster is asked for; it is an optional dependency.
 What a real cluster needs: the same Python, numpy, scipy and lpvff on every worker (the tasks are
@@ -43,27 +43,57 @@ def _part(rho, regressors, w, bases, chunk):
 
 def reduce_on(client, rho, regressors: dict, w, bases: dict, chunk: int = 4096,
               parts: int | None = None) -> WeightStatistics:
-    """:meth:`WeightStatistics.from_samples` of the rows, part by part on the workers of ``client``,
-    merged as a binary tree on the workers."""
+    """:meth:`WeightStatistics.from_samples` of the rows, part by part on the workers of ``client``.
+
+    The parts are ``2^k`` chunks each (the last one may be shorter), and they merge on the workers
+    in the order of :meth:`WeightStatistics.update`'s binary counter: every triangular factor is
+    then the one the in-process reduction forms, and the sums of squares are summed here in its
+    order, so the statistics equal the in-process ones bit for bit (given the same BLAS on the
+    workers, which dask starts single-threaded)."""
     n = len(w)
     workers = max(1, len(client.scheduler_info().get("workers", {})))
-    parts = parts or max(1, min(4 * workers, n // MIN_PART_ROWS))
-    # part boundaries on multiples of the chunk, so that every part reduces whole chunks
-    size = max(chunk, int(math.ceil(n / parts / chunk)) * chunk)
+    chunks = max(1, math.ceil(n / chunk))
+    want = parts or max(1, min(4 * workers, n // MIN_PART_ROWS))
+    per = 1 << max(0, math.ceil(math.log2(max(1.0, chunks / want))))
+    size = per * chunk
     edges = list(range(0, n, size)) + [n]
     futures = []
     for a, b in zip(edges[:-1], edges[1:]):
         data = client.scatter([np.ascontiguousarray(rho[a:b]),
                                {k: np.ascontiguousarray(v[a:b]) for k, v in regressors.items()},
                                np.ascontiguousarray(w[a:b])])
-        futures.append(client.submit(_part, *data, bases, chunk, pure=False))
-    while len(futures) > 1:
-        nxt = [client.submit(_merge, futures[i], futures[i + 1], pure=False)
-               for i in range(0, len(futures) - 1, 2)]
-        if len(futures) % 2:
-            nxt.append(futures[-1])
-        futures = nxt
-    return futures[0].result()
+        futures.append((b - a == size, client.submit(_part, *data, bases, chunk, pure=False)))
+    levels: list = []
+    for whole, f in futures:
+        if not whole:
+            continue
+        carry, i = f, 0
+        while True:
+            if i == len(levels):
+                levels.append(carry)
+                break
+            if levels[i] is None:
+                levels[i] = carry
+                break
+            carry = client.submit(_merge, levels[i], carry, pure=False)
+            levels[i] = None
+            i += 1
+    tail = [f for whole, f in futures if not whole]
+    fold = tail + [lv for lv in levels if lv is not None]       # from the latest rows to the earliest
+    out = fold[0]
+    for r in fold[1:]:
+        out = client.submit(_merge, r, out, pure=False)
+    st = out.result()
+    # the sums of squares in the in-process order (sums of partial sums would round differently)
+    sums: dict[str, float] = {}
+    for i in range(0, n, chunk):
+        for name in bases:
+            phi = np.asarray(regressors[name][i:i + chunk], dtype=float)
+            sums[name] = sums.get(name, 0.0) + float(phi @ phi)
+        wb = np.asarray(w[i:i + chunk], dtype=float)
+        sums["w"] = sums.get("w", 0.0) + float(wb @ wb)
+    st.sum_squares = sums
+    return st
 
 
 @contextmanager

@@ -1,5 +1,5 @@
 """identify --workers: the block reduction on a dask.distributed LocalCluster of 2 processes equals
-the in-process reduction to round-off."""
+the in-process reduction (bit for bit: the parts merge in the in-process order)."""
 import os
 
 import numpy as np
@@ -45,6 +45,9 @@ def test_statistics_on_two_worker_processes_equal_the_in_process_ones(cluster):
     there = reduce_on(cluster, rho, reg, w, bases, parts=7)
     assert len(cluster.scheduler_info()["workers"]) == 2
     assert there.n == here.n == w.size and there.rho_range == here.rho_range
+    # the same factors, merged in the same order: equal bit for bit
+    np.testing.assert_array_equal(there._Ra, here._Ra)
+    assert there.sum_squares == here.sum_squares
     for k in here.sum_squares:
         assert there.sum_squares[k] == pytest.approx(here.sum_squares[k], rel=1e-12)
     # R is unique up to the signs of its rows: compare R^T R, R^T z and the residual
@@ -72,5 +75,5 @@ def test_a_fit_through_the_cluster_equals_the_fit_in_process(cluster):
         estimator.REDUCER = reducer
     assert reducer is not None                            # the fit above ran on the cluster
     grid = np.linspace(0.2, 0.8, 31)
-    np.testing.assert_allclose(there.predict("s", grid), here.predict("s", grid), rtol=1e-8, atol=1e-10)
-    assert there.log_marginal_likelihood_value_ == pytest.approx(here.log_marginal_likelihood_value_, rel=1e-9)
+    np.testing.assert_array_equal(there.predict("s", grid), here.predict("s", grid))
+    assert there.log_marginal_likelihood_value_ == here.log_marginal_likelihood_value_
