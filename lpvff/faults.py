@@ -120,6 +120,8 @@ GLITCH_SIDE = 3
 EXCLUDE_PASSES = 2
 #: Fewest samples left in a window for its scale to be used.
 MIN_SCALE_SAMPLES = 32
+#: The block's median |e| (a floor of the local scale) is taken over at most about this many rows.
+MEDIAN_SAMPLES = 1 << 16
 #: A column's quantisation step is judged on its first this many values (a sort of them).
 QUANTUM_SAMPLES = 1 << 16
 #: r and y whose ranges differ by more than this factor are refused as different units.
@@ -322,6 +324,8 @@ def _candidates(x: np.ndarray, floor: float, starts: np.ndarray, stops: np.ndarr
         wsum = _WindowSums(L, s0, s1)
         total, cnt = wsum(ea), wsum.count
         valid = ea[inside]
+        if valid.size > MEDIAN_SAMPLES:                 # the floor's median on an even subsample
+            valid = valid[::valid.size // MEDIAN_SAMPLES]
         mad = 1.482602218505602 * float(np.median(valid)) if valid.size else 0.0
         low = max(mad, floor)
         scale = np.maximum(_MEAN_ABS * total / np.maximum(cnt, 1), low)
