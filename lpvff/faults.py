@@ -766,30 +766,30 @@ def _freezes(record: Record, q_y, findings: list[Finding]) -> np.ndarray | None:
     return out
 
 
-def _drift(sub: Record, sigma: float, floor: float, findings: list[Finding]) -> None:
-    src = _src(sub)
-    r = np.asarray(sub.r)
-    n = sub.n
+def _drift(src: str, r: np.ndarray, y: np.ndarray, first_row: int, Ts: float, sigma: float, floor: float,
+           findings: list[Finding]) -> None:
+    """Drift of ``y`` in the rests at an experiment's start and end (its rows ``r``, ``y``)."""
+    r = np.asarray(r)
+    n = r.size
     tol = 1e-12 * max(1.0, float(np.max(np.abs(r[:BLOCK]))))
     moving = np.flatnonzero(np.abs(r[:BLOCK] - r[0]) > tol)
     n0 = int(moving[0]) if moving.size else min(n, BLOCK)
     tail = np.asarray(r[max(0, n - BLOCK):])
     moved = np.flatnonzero(np.abs(tail - tail[-1]) > tol)
     n1 = tail.size - 1 - int(moved[-1]) if moved.size else tail.size
-    Ts = sub.Ts
 
     def line(a, b):
-        y = np.asarray(sub.y[a:b], dtype=float)
-        k = np.arange(y.size) - (y.size - 1) / 2
-        slope = float(k @ (y - y.mean()) / (k @ k))
-        change = slope * (y.size - 1)
-        std = sigma * math.sqrt(12.0 / y.size)
+        yy = np.asarray(y[a:b], dtype=float)
+        k = np.arange(yy.size) - (yy.size - 1) / 2
+        slope = float(k @ (yy - yy.mean()) / (k @ k))
+        change = slope * (yy.size - 1)
+        std = sigma * math.sqrt(12.0 / yy.size)
         return slope / Ts, change, std
 
     if n0 >= MIN_REST:
         rate, change, std = line(0, n0)
         if abs(change) > max(DRIFT_THRESHOLD * std, floor):
-            rows = (sub.first_row, sub.first_row + n0 - 1)
+            rows = (first_row, first_row + n0 - 1)
             findings.append(Finding(
                 "drift", "y", rows, "warned",
                 f"{src}column 'y' drifts by {change:.3g} m ({rate:.3g} m/s) over rows "
@@ -799,9 +799,9 @@ def _drift(sub: Record, sigma: float, floor: float, findings: list[Finding]) -> 
     if n1 >= MIN_REST and n1 < n:
         a = n - n1
         rate, change, std = line(a, n)
-        away = np.sign(change) == np.sign(float(sub.y[n - 1]) - float(r[n - 1]))
+        away = np.sign(change) == np.sign(float(y[n - 1]) - float(r[n - 1]))
         if away and abs(change) > max(DRIFT_THRESHOLD * std, floor):
-            rows = (sub.first_row + a, sub.first_row + n - 1)
+            rows = (first_row + a, first_row + n - 1)
             findings.append(Finding(
                 "drift", "y", rows, "warned",
                 f"{src}column 'y' drifts away from the resting reference by {change:.3g} m "
@@ -908,6 +908,7 @@ def screen(record: Record, *, purpose: str = "identify") -> tuple[Record, FaultR
         out = out.replace(experiment=experiment)
     sigma = _noise(out.y)
     floor = REL_FLOOR * _range(out.y)
-    for sub in out.experiments():
-        _drift(sub, sigma, floor, findings)
+    Ts = out.Ts
+    for _, start, stop in out.experiment_bounds():
+        _drift(src, out.r[start:stop], out.y[start:stop], out.first_row + start, Ts, sigma, floor, findings)
     return out, FaultReport(record.source, n, tuple(findings))
