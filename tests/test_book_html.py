@@ -556,3 +556,20 @@ def test_static_rules_catch_planted_defects(tmp_path):
     assert _n_source_tables("```python\n| a |\n|---|---|\n```") == 0
     assert _n_source_tables("```{list-table} T\n* - a\n```") == 1
     assert SCI_NUMBER.match("1.5e+04") and not SCI_NUMBER.match("0.15")
+
+
+FONTSIZE = re.compile(r"\b(?:fontsize|labelsize|titlesize)\s*=\s*(\d+(?:\.\d+)?)\b")
+
+
+@pytest.mark.parametrize("path", NOTEBOOKS, ids=lambda p: p.stem)
+def test_figures_use_the_book_style(path):
+    """A notebook that draws with matplotlib sets the book's style (figure width, fonts) and sets
+    no font smaller than lpvff.plotting.MIN_FONT_PT: with the page check of the figures' scale this
+    keeps every letter at 9 pt or more."""
+    from lpvff.plotting import MIN_FONT_PT
+    code = "\n".join("".join(c["source"]) for c in _notebook_cells(path) if c["cell_type"] == "code")
+    if "plt.subplots" not in code and "plt.figure" not in code:
+        return
+    assert "use_book_style()" in code, f"{path.name}: draws figures without use_book_style()"
+    small = sorted({m.group(0) for m in FONTSIZE.finditer(code) if float(m.group(1)) < MIN_FONT_PT})
+    assert not small, f"{path.name}: fonts below {MIN_FONT_PT} pt: {small}"
