@@ -83,7 +83,7 @@ def test_book_style_letters_are_at_least_9_pt_on_the_page():
                                  "ytick.labelsize", "legend.fontsize")]
         assert all(isinstance(s, (int, float)) for s in sizes)    # no relative names ("small")
         assert min(sizes) >= lp.MIN_FONT_PT
-    assert lp.MIN_FONT_PT * rc["figure.dpi"] / 96 >= 9.0
+        assert lp.MIN_FONT_PT * rc["figure.dpi"] / 96 >= 9.0
     # 676 CSS px is the text column of the built book at 1280 px (tests/test_book_html.py checks
     # the shown/natural ratio of every figure there)
     assert lp.TEXT_WIDTH_IN * 100 <= 676
