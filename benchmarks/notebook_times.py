@@ -2,6 +2,8 @@
 
     python benchmarks/notebook_times.py            # writes book/notebook_times.json
     python benchmarks/notebook_times.py --inplace  # the same, and stores the fresh outputs in book/
+    python benchmarks/notebook_times.py --inplace 03_kernel_estimator 07_robot
+                                                   # only these (book/notebook_times.json untouched)
 
 Each notebook runs in a fresh kernel, from the book/ folder as working directory, the way nbval
 runs them: in a temporary copy of the repository (the stored outputs are not touched), or with
@@ -66,9 +68,13 @@ def main() -> None:
     import sys
 
     inplace = "--inplace" in sys.argv[1:]
+    only = [a.removesuffix(".ipynb").split("/")[-1] for a in sys.argv[1:] if not a.startswith("--")]
+    unknown = sorted(set(only) - {p.stem for p in chapters()})
+    if unknown:
+        raise SystemExit(f"not a chapter of the book: {', '.join(unknown)}")
     rows = []
     for path in chapters():
-        if path.stem == "a2_reproducibility":
+        if path.stem == "a2_reproducibility" and not only or only and path.stem not in only:
             continue
         load = os.getloadavg()[0]
         seconds, cpu = time_notebook(path, inplace)
@@ -78,6 +84,8 @@ def main() -> None:
     total = sum(r["seconds"] for r in rows)
     cpu_total = sum(r["cpu_seconds"] for r in rows)
     print(f"{'total':32s} {total:7.1f} s wall, {cpu_total:7.1f} s CPU")
+    if only:
+        return
     out = {"machine": {"cpus": os.cpu_count(), "python": platform.python_version(),
                        "platform": platform.platform()},
            "notebooks": rows, "total_seconds": round(total, 1), "total_cpu_seconds": round(cpu_total, 1)}
