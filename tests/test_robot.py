@@ -5,22 +5,24 @@ import numpy as np
 import pytest
 import scipy.io
 
-from lpvff import robot as rb
+from lpvff import datasets, robot as rb
 from lpvff.errors import DataError
 from lpvff.identification import identify
 from lpvff.model import ModelSpec, Reference, Term
 
-DATA = os.environ.get("LPVFF_ROBOT_DATA", "/work/shared/data/robot")
+DATA = None   # the folder of the recordings, set by need_data() (found by lpvff.datasets)
 
 
 def need_data():
-    """Skip (fail when CI is set) if the recordings are not at DATA."""
-    if not all(os.path.isfile(f"{DATA}/run_{k}.mat") for k in "ABC"):
-        msg = (f"robot recordings run_A/B/C.mat not found in {DATA} (set LPVFF_ROBOT_DATA; data: "
-               "JonasWeigand/Robot_Identification, MIT licence)")
+    """Find the recordings through lpvff.datasets; skip (fail when CI is set) if none is reachable."""
+    global DATA
+    try:
+        DATA = os.fspath(datasets.robot_paths()["A"].parent)
+    except DataError as exc:
         if os.environ.get("CI"):
-            pytest.fail(msg)
-        pytest.skip(msg)
+            pytest.fail(str(exc))
+        pytest.skip(str(exc))
+    return DATA
 
 
 @pytest.fixture(scope="module")
