@@ -34,10 +34,11 @@ import os
 from pathlib import Path
 from urllib.parse import quote
 
+from lpvff.dataio import Record
 from lpvff.errors import DataError
 
-__all__ = ["EMPS_FILES", "ROBOT_FILES", "ROBOT_COMMIT", "emps_paths", "robot_paths", "robot_path",
-           "describe"]
+__all__ = ["EMPS_FILES", "ROBOT_FILES", "ROBOT_COMMIT", "emps_paths", "load_emps", "robot_paths",
+           "robot_path", "describe"]
 
 EMPS_FILES = {"estimation": "DATA_EMPS.mat", "validation": "DATA_EMPS_PULSES.mat"}
 """The two EMPS recordings by role."""
@@ -205,6 +206,23 @@ def emps_paths(directory=None, fetch: bool | None = None) -> dict[str, Path]:
             raise _not_found("emps", directory, f"the download holds no {f}")
         out[role] = hit[0]
     return out
+
+
+def load_emps(which: str = "estimation", directory=None) -> Record:
+    """An EMPS recording as a :class:`~lpvff.dataio.Record`: u = gtau * vir [N], y = rho = qm, r = qg."""
+    if which not in EMPS_FILES:
+        raise DataError(f"which must be 'estimation' or 'validation', got {which!r}")
+    import numpy as np
+    import scipy.io as sio
+
+    path = emps_paths(directory)[which]
+    d = sio.loadmat(path)
+
+    def get(key):
+        return np.asarray(d[key], float).ravel()
+
+    u = float(get("gtau")[0]) * get("vir")
+    return Record(t=get("t"), r=get("qg"), rho=get("qm"), u=u, y=get("qm"), source=str(path))
 
 
 def describe(name: str) -> str:

@@ -88,11 +88,9 @@ filter's pass band, 0 where it is not), and only the accepted period is filtered
 from __future__ import annotations
 
 import functools
-import os
 from dataclasses import dataclass, field
 
 import numpy as np
-import scipy.io as sio
 from scipy import linalg, optimize, signal
 from scipy.interpolate import CubicSpline
 
@@ -105,7 +103,7 @@ from lpvff.identification import identify
 from lpvff.model import FeedforwardModel, ModelSpec, Reference, Term
 
 __all__ = [
-    "diagnose", "DiagnosisResult", "Model", "evidence", "filtered_columns", "load_emps", "emps_paths", "refit", "evaluate",
+    "diagnose", "DiagnosisResult", "Model", "evidence", "filtered_columns", "refit", "evaluate",
     "EFFECTS", "THRESHOLD", "PUBLISHED_EMPS", "ModelFeedforward", "plot_tracking",
 ]
 
@@ -1159,46 +1157,6 @@ def evaluate(record: Record, model: Model, cutoff=None) -> dict:
 # --------------------------------------------------------------------------
 # EMPS data
 # --------------------------------------------------------------------------
-
-
-_EMPS_FILES = {"estimation": "DATA_EMPS.mat", "validation": "DATA_EMPS_PULSES.mat"}
-
-
-def emps_paths(directory: str | None = None) -> dict:
-    """Paths of the two EMPS files: ``directory``, ``$LPVFF_EMPS_DIR``, ``../shared/data/emps`` beside
-    the repository, the ``nonlinear_benchmarks`` cache (``~/.nonlinear_benchmarks/EMPS``), or that
-    package's download."""
-    beside = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "..", "shared", "data", "emps")
-    cache = os.path.join(os.path.expanduser("~"), ".nonlinear_benchmarks", "EMPS")
-    candidates = [directory, os.environ.get("LPVFF_EMPS_DIR"), os.path.normpath(beside),
-                  "/work/shared/data/emps", cache]
-    for d in candidates:
-        if d and all(os.path.exists(os.path.join(d, f)) for f in _EMPS_FILES.values()):
-            return {k: os.path.join(d, f) for k, f in _EMPS_FILES.items()}
-    try:
-        import nonlinear_benchmarks
-        locs = nonlinear_benchmarks.EMPS(data_file_locations=True)
-    except Exception as exc:  # noqa: BLE001 - any failure means: not available
-        raise DataError(f"EMPS data not found ({exc})") from None
-    locs = [str(p) for p in (locs if isinstance(locs, (list, tuple)) else [locs])]
-    out = {}
-    for k, f in _EMPS_FILES.items():
-        hit = [p for p in locs if os.path.basename(p) == f]
-        if not hit:
-            raise DataError(f"EMPS file {f} not among {locs}")
-        out[k] = hit[0]
-    return out
-
-
-def load_emps(which: str = "estimation", directory: str | None = None) -> Record:
-    """An EMPS recording as a Record: u = gtau * vir, y = rho = qm, r = qg."""
-    if which not in _EMPS_FILES:
-        raise LpvffError(f"which must be 'estimation' or 'validation', got {which!r}")
-    path = emps_paths(directory)[which]
-    d = sio.loadmat(path)
-    get = lambda k: np.asarray(d[k], float).ravel()  # noqa: E731
-    u = float(get("gtau")[0]) * get("vir")
-    return Record(t=get("t"), r=get("qg"), rho=get("qm"), u=u, y=get("qm"), source=path)
 
 
 def plot_tracking(t, errors: dict):

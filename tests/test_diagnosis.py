@@ -8,6 +8,8 @@ import json
 import numpy as np
 import pytest
 
+from lpvff import datasets
+
 from lpvff import diagnosis as D
 from lpvff.dataio import Record
 from lpvff.errors import DataError
@@ -350,7 +352,7 @@ def test_position_dependent_force_found_and_compensated(diagnosed, trajectory):
 @pytest.fixture(scope="module")
 def emps():
     try:
-        return D.load_emps("estimation"), D.load_emps("validation")
+        return datasets.load_emps("estimation"), datasets.load_emps("validation")
     except DataError as exc:
         pytest.skip(f"EMPS data not available: {exc}")
 

@@ -412,15 +412,13 @@ def test_1e7_row_folder_is_checked_block_wise(tmp_path):
 
 @pytest.fixture(scope="module")
 def emps_records():
-    from lpvff.diagnosis import load_emps
-    here = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-    dirs = [os.environ.get("LPVFF_EMPS_DIR"), os.path.join(here, "..", "shared", "data", "emps"),
-            "/work/shared/data/emps"]
-    for d in dirs:
-        if d and os.path.exists(os.path.join(d, "DATA_EMPS.mat")) and os.path.exists(
-                os.path.join(d, "DATA_EMPS_PULSES.mat")):
-            return load_emps("estimation", d), load_emps("validation", d)
-    pytest.skip("EMPS data not available")
+    from lpvff.datasets import load_emps
+    try:
+        return load_emps("estimation"), load_emps("validation")
+    except DataError as exc:
+        if os.environ.get("CI"):
+            pytest.fail(str(exc))
+        pytest.skip(str(exc))
 
 
 def test_measured_emps_records_raise_no_false_alarm(emps_records):
