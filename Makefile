@@ -41,7 +41,7 @@ BOOK_SOURCES := _config.yml _toc.yml $(shell find book -type f \
 	-not -path '*/.ipynb_checkpoints/*' -not -name '*.pyc' 2>/dev/null)
 
 # Same set-up as CI: no display. BLAS threads are left as the reader has them (OPENBLAS_NUM_THREADS
-# unset, as in a reader's own Jupyter): the package limits them itself where it matters (lpvff.threads).
+# unset, as in a reader's own Jupyter): the package limits them itself where it matters (lpvff.gp.threads).
 export MPLBACKEND ?= Agg
 export PIP_DISABLE_PIP_VERSION_CHECK := 1
 

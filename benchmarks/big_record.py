@@ -18,11 +18,11 @@ the columns are opened with ``np.load(mmap_mode="r")`` and read ``--block`` rows
 double integral ``w`` and the regressors (``int(y - y0)``, ``y - y0``, ``y''``) are computed per
 block, carrying the running integrals across blocks and overlapping one sample for the central
 differences, so they equal :func:`lpvff.signals.double_integral` and
-:func:`lpvff.identification.paper_regressors` of the whole record up to round-off.  Pass 1 keeps an
+:func:`lpvff.identification.identify.paper_regressors` of the whole record up to round-off.  Pass 1 keeps an
 evenly strided subsample (``--subsample`` samples) and tunes the hyperparameters on it, which fixes
-the Hilbert basis; pass 2 reduces every sample into :class:`lpvff.estimator.WeightStatistics`; the
+the Hilbert basis; pass 2 reduces every sample into :class:`lpvff.gp.estimator.WeightStatistics`; the
 hyperparameters are then re-tuned on the statistics of all samples
-(:meth:`lpvff.estimator.KernelEstimator.fit_statistics`).  If the tuned length scale has moved so far
+(:meth:`lpvff.gp.estimator.KernelEstimator.fit_statistics`).  If the tuned length scale has moved so far
 that the basis no longer suits it, pass 2 is repeated with the new basis (at most twice).  Memory is
 O(block + subsample), independent of N.  The run prints wall time, passes, the theta_snap error
 against the truth and the peak resident memory (``resource.getrusage``).
@@ -163,11 +163,11 @@ def blocks(cols, block: int):
 
 # -------------------------------------------------------------- identify
 def identify(folder, block: int = 2**20, subsample: int = 200000, accuracy: float = 2.0) -> dict:
-    from lpvff.basis import HilbertBasis
-    from lpvff.estimator import KernelEstimator, WeightStatistics
-    from lpvff.identification import default_kernels
-    from lpvff.kernels import ConstantKernel
-    from lpvff.plant import TwoMassSpringDamper
+    from lpvff.gp.basis import HilbertBasis
+    from lpvff.gp.estimator import KernelEstimator, WeightStatistics
+    from lpvff.identification.identify import default_kernels
+    from lpvff.gp.kernels import ConstantKernel
+    from lpvff.systems.plant import TwoMassSpringDamper
 
     t0 = time.perf_counter()
     folder = Path(folder)

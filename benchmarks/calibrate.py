@@ -10,10 +10,10 @@ are then predictions.  Run:  python benchmarks/calibrate.py
 """
 import dataclasses
 
-from lpvff.benchmark import PAPER_RMS, BenchmarkSettings
-from lpvff.feedforward import true_feedforwards
-from lpvff.plant import TwoMassSpringDamper
-from lpvff.simulation import simulate
+from lpvff.studies.benchmark import PAPER_RMS, BenchmarkSettings
+from lpvff.model.paper import true_feedforwards
+from lpvff.systems.plant import TwoMassSpringDamper
+from lpvff.systems.simulation import simulate
 
 
 def lti_rms(d: float) -> float:

@@ -20,8 +20,8 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))                  # this checkout's lpvff
 
-from lpvff.simulation import simulate          # noqa: E402
-from lpvff.trajectory import Bounds, multi_move  # noqa: E402
+from lpvff.systems.simulation import simulate          # noqa: E402
+from lpvff.systems.trajectory import Bounds, multi_move  # noqa: E402
 
 
 def record(n_max: int, seed: int = 3) -> dict:

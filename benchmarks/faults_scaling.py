@@ -1,4 +1,4 @@
-"""Wall time and peak memory of lpvff.faults.screen on large records (issue 12, "bounded cost").
+"""Wall time and peak memory of lpvff.data.faults.screen on large records (issue 12, "bounded cost").
 
     OPENBLAS_NUM_THREADS=1 python benchmarks/faults_scaling.py joins [K]    # K joined copies (333)
     OPENBLAS_NUM_THREADS=1 python benchmarks/faults_scaling.py folder [N]   # N-row .npy folder (1e7)
@@ -26,14 +26,14 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from lpvff.dataio import BLOCK, Record, load_record  # noqa: E402
-from lpvff.faults import screen  # noqa: E402
+from lpvff.data.io import BLOCK, Record, load_record  # noqa: E402
+from lpvff.data.faults import screen  # noqa: E402
 
 
 def clean_experiment(sigma=1e-7, seed=7):
-    from lpvff.benchmark import BenchmarkSettings
-    from lpvff.simulation import simulate
-    from lpvff.trajectory import Bounds, multi_move
+    from lpvff.studies.benchmark import BenchmarkSettings
+    from lpvff.systems.simulation import simulate
+    from lpvff.systems.trajectory import Bounds, multi_move
 
     s = BenchmarkSettings()
     # the record of issue 12 (snap bound 16 m/s^4, not the benchmark's calibrated one)
@@ -95,8 +95,8 @@ def folder(n: int = 10_000_000) -> None:
 
 
 def theta() -> None:
-    from lpvff.identification import identify_record
-    from lpvff.plant import TwoMassSpringDamper
+    from lpvff.identification.identify import identify_record
+    from lpvff.systems.plant import TwoMassSpringDamper
 
     d = clean_experiment()
     clean = Record(t=d.t, r=d.r, rho=d.r.copy(), u=d.u, y=d.y)

@@ -10,7 +10,7 @@
 with the true dynamic-LPV (snap) feedforward, so that ``u`` steps at every snap switch while ``y``
 stays smooth. The moves run between the waypoints 0.2, 0.3, ..., 0.8 m (bounds v 0.5, a 1, j 4,
 snap 16, Ts = 2 ms, 0.04 s of rest around each move). Each of the 42 ordered moves is simulated once
-(:func:`lpvff.simulation.simulate`, RK4 with 8 substeps) with ``--realisations`` independent
+(:func:`lpvff.systems.simulation.simulate`, RK4 with 8 substeps) with ``--realisations`` independent
 position-noise realisations (1e-7 m, seen by the controller); the record is a random walk over the
 waypoints, each move taking one of its realisations in turn, joined at rest. At a junction the
 plant and controller states that the noise drives (about 1e-8 m) restart, far below the noise.
@@ -59,8 +59,8 @@ EXPERIMENT_SAMPLES = 3000
 
 
 def _sim(tr, ff, noise):
-    from lpvff.benchmark import BenchmarkSettings
-    from lpvff.simulation import simulate
+    from lpvff.studies.benchmark import BenchmarkSettings
+    from lpvff.systems.simulation import simulate
 
     s = BenchmarkSettings()
     return simulate(tr, ff, controller=s.controller, Ts=TS, substeps=s.substeps, noise=noise)
@@ -69,9 +69,9 @@ def _sim(tr, ff, noise):
 def snap_record(n: int = 1_000_000, realisations: int = 24, seed: int = 0, dwell: float = 0.2,
                 quiet: float = 0.15, bounds=(1.0, 4.0, 80.0, 2000.0), midpoint: bool = False) -> dict:
     """The continuous snap-feedforward record (columns t, r, rho, u, y) and how it was made."""
-    from lpvff.feedforward import true_feedforwards
-    from lpvff.plant import TwoMassSpringDamper
-    from lpvff.trajectory import Bounds, multi_move
+    from lpvff.model.paper import true_feedforwards
+    from lpvff.systems.plant import TwoMassSpringDamper
+    from lpvff.systems.trajectory import Bounds, multi_move
 
     rng = np.random.default_rng(seed)
     ff = true_feedforwards(TwoMassSpringDamper())["dynamic_lpv"]
@@ -127,7 +127,7 @@ def snap_record(n: int = 1_000_000, realisations: int = 24, seed: int = 0, dwell
 
 def experiment_set(k: int = 333, seed: int = 7) -> dict:
     """``k`` closed-loop experiments of 3000 samples, independent noise, with an experiment column."""
-    from lpvff.trajectory import Bounds, multi_move
+    from lpvff.systems.trajectory import Bounds, multi_move
 
     tr = multi_move((0.2, 0.8, 0.2), Bounds(*BOUNDS), Ts=TS, dwell=0.5)
     m0 = int(round(tr.duration / TS)) + 1
@@ -161,7 +161,7 @@ def write_folder(out, k: int = 33_333, base: int = 333) -> str:
 
 
 def theta_error(json_path) -> float:
-    from lpvff.plant import TwoMassSpringDamper
+    from lpvff.systems.plant import TwoMassSpringDamper
 
     res = json.loads(Path(json_path).read_text())
     rho = np.asarray(res["rho"])
@@ -208,7 +208,7 @@ def main(argv=None) -> None:
     ap.add_argument("--env", action="append", default=[],
                     help="NAME=VALUE for the timed process (NAME= unsets it)")
     a, rest = ap.parse_known_args(argv)   # unknown flags go to identify
-    from lpvff.dataio import save_record
+    from lpvff.data.io import save_record
 
     if a.what == "snap":
         cols = snap_record(int(a.n), a.realisations, midpoint=a.midpoint)

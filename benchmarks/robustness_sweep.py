@@ -12,7 +12,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))   # this checkout's lpvff
 
-from lpvff.robustness import robustness_sweep
+from lpvff.studies.robustness import robustness_sweep
 
 if __name__ == "__main__":
     out = sys.argv[1] if len(sys.argv) > 1 else "05_robustness.json"

@@ -32,7 +32,7 @@ twice and use ``x1 = x2 + (m2 x2'' + c2 x2') / k``).  We choose the output ``y``
 sequence of rest-to-rest moves between random waypoints in [0.2, 0.8] m, each a ninth-order
 polynomial in time whose first four derivatives vanish at both ends, as fast as the bounds of
 the paper's benchmark allow (v 0.5, a 1, j 4, d 16), with 0.2 s rests, and take ``u`` as the exact second
-derivative of that ``w`` (computed analytically with :class:`lpvff.feedforward.PolynomialFeedforward`
+derivative of that ``w`` (computed analytically with :class:`lpvff.model.paper.PolynomialFeedforward`
 from ``y ... y''''``, so nothing is differentiated numerically), plus white force noise of
 standard deviation ``FORCE_NOISE`` N.  ``r = rho = y``: perfect tracking, as if the record had
 been measured with an ideal feedforward, and the scheduling variable is the position.  The
@@ -112,9 +112,9 @@ def reference(t, duration: float = DURATION, seed: int = SEED) -> np.ndarray:
 
 def exact_force(R, plant=None):
     """Force ``u = d2/dt2 w`` that makes the ``c = 0`` plant follow ``y = R[0]`` exactly from rest."""
-    from lpvff.feedforward import polynomial_model
-    from lpvff.functions import Analytic, constant
-    from lpvff.plant import TwoMassSpringDamper
+    from lpvff.model.paper import polynomial_model
+    from lpvff.gp.functions import Analytic, constant
+    from lpvff.systems.plant import TwoMassSpringDamper
 
     p = plant or TwoMassSpringDamper()
     snap = Analytic(lambda rho, d: p.theta_snap(rho, d))
@@ -150,8 +150,8 @@ print(json.dumps({"returncode": proc.returncode, "seconds": elapsed, "peak_bytes
 _RAW_COMMAND = r"""
 import json, sys
 import numpy as np
-from lpvff.dataio import check_rho_spread, load_record
-from lpvff.identification import identify
+from lpvff.data.io import check_rho_spread, load_record
+from lpvff.identification.identify import identify
 path, solver, out = sys.argv[1:4]
 rec = load_record(path)
 check_rho_spread(rec)
@@ -200,8 +200,8 @@ def sweep(scalable_n=SCALABLE_N, exact_n=EXACT_N, verbose=True, blas_threads: in
           repeats: int = 3, raw: bool = False) -> dict:
     """Measure every (solver, N); the scalable runs are repeated ``repeats`` times and the run
     with the median wall time is kept (the machine is shared, so single runs scatter)."""
-    from lpvff.dataio import save_record
-    from lpvff.plant import TwoMassSpringDamper
+    from lpvff.data.io import save_record
+    from lpvff.systems.plant import TwoMassSpringDamper
 
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
@@ -267,10 +267,10 @@ import json, sys, time
 T = time.perf_counter
 out = {}
 t = T(); import numpy as np; out["import numpy"] = T() - t
-t = T(); import lpvff.cli, lpvff.dataio; out["import lpvff.cli, lpvff.dataio"] = T() - t
+t = T(); import lpvff.cli.main, lpvff.data.io; out["import lpvff.cli.main, lpvff.data.io"] = T() - t
 t = T(); import scipy.linalg, scipy.optimize; out["import scipy.linalg, scipy.optimize (the estimator)"] = T() - t
-t = T(); import lpvff.identification; out["import lpvff.identification"] = T() - t
-from lpvff import estimator
+t = T(); import lpvff.identification.identify; out["import lpvff.identification.identify"] = T() - t
+from lpvff.gp import estimator
 timers = {"fit: basis and features, blocked QR (one pass per basis)": 0.0, "fit: hyperparameter search": 0.0,
           "fit (total)": 0.0}
 def timed(fn, key):
@@ -281,9 +281,9 @@ KE = estimator.KernelEstimator
 KE._build_features = timed(KE._build_features, "fit: basis and features, blocked QR (one pass per basis)")
 KE._optimize = timed(KE._optimize, "fit: hyperparameter search")
 KE.fit = timed(KE.fit, "fit (total)")
-t = T(); rec = lpvff.dataio.load_record(sys.argv[1]); lpvff.dataio.check_rho_spread(rec)
+t = T(); rec = lpvff.data.io.load_record(sys.argv[1]); lpvff.data.io.check_rho_spread(rec)
 out["load and check the record"] = T() - t
-t = T(); result = lpvff.identification.identify_record(rec, solver="scalable"); total = T() - t
+t = T(); result = lpvff.identification.identify.identify_record(rec, solver="scalable"); total = T() - t
 fit = timers.pop("fit (total)")
 out["w, filtering, regressors (identify before the fit)"] = total - fit
 out.update(timers)
@@ -296,7 +296,7 @@ print(json.dumps(out))
 
 def profile(n: int = 1_000_000, blas_threads: int | None = 1) -> dict:
     """Where the time of a scalable ``identify`` goes: the command's steps, timed in a fresh process."""
-    from lpvff.dataio import save_record
+    from lpvff.data.io import save_record
 
     env = os.environ.copy()
     if blas_threads is not None:
@@ -404,9 +404,9 @@ def compare_solvers(n: int = 2000, accuracies=(1.0, 2.0)) -> dict:
     likelihoods (normalised data).
     """
     from lpvff import signals
-    from lpvff.estimator import KernelEstimator
-    from lpvff.identification import default_kernels, paper_regressors
-    from lpvff.plant import TwoMassSpringDamper
+    from lpvff.gp.estimator import KernelEstimator
+    from lpvff.identification.identify import default_kernels, paper_regressors
+    from lpvff.systems.plant import TwoMassSpringDamper
 
     d = make_record(n)
     w = signals.double_integral(d["t"], d["u"])

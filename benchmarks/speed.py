@@ -11,7 +11,7 @@ because the machine is shared and a timing means little without it:
 
 ``grid``
     the snap length scale integrated out over the 13-point grid of :func:`lpvff.noise.identify_lowpass`:
-    the one-pass path (:func:`lpvff.estimator.integrate_length_scale`, default) against the former
+    the one-pass path (:func:`lpvff.gp.estimator.integrate_length_scale`, default) against the former
     per-grid-point refit (``one_pass=False``), on the same fitted estimator of a noisy record
     (a constructed record of ``--grid-duration`` seconds of moves at 1 kHz with 1e-7 m of white
     position noise, filtered and decimated as ``identify`` does); agreement of the mixtures.
@@ -78,7 +78,7 @@ def _max_rel(a, b):
 # ---------------------------------------------------------------- grid
 def grid_ratio(duration: float = 1000.0, sigma: float = 1e-7, Ts: float = 1e-3) -> dict:
     from lpvff import noise
-    from lpvff.estimator import integrate_length_scale
+    from lpvff.gp.estimator import integrate_length_scale
 
     n = int(round(duration / Ts)) + 1
     d = scaling.make_record(n, duration=duration)
@@ -109,7 +109,7 @@ def grid_ratio(duration: float = 1000.0, sigma: float = 1e-7, Ts: float = 1e-3) 
 # ------------------------------------------------------------- solvers
 def _plant_problem(n):
     from lpvff import signals
-    from lpvff.identification import default_kernels, paper_regressors
+    from lpvff.identification.identify import default_kernels, paper_regressors
 
     d = scaling.make_record(n)
     w = signals.double_integral(d["t"], d["u"])
@@ -117,8 +117,8 @@ def _plant_problem(n):
 
 
 def solver_ratio(n: int = 3000) -> dict:
-    from lpvff.estimator import KernelEstimator
-    from lpvff.plant import TwoMassSpringDamper
+    from lpvff.gp.estimator import KernelEstimator
+    from lpvff.systems.plant import TwoMassSpringDamper
 
     d, reg, w, ks = _plant_problem(n)
     rho = np.linspace(d["rho"].min(), d["rho"].max(), 101)
@@ -141,7 +141,7 @@ def solver_ratio(n: int = 3000) -> dict:
 def _sklearn_kernel(est):
     """The estimator's prior ``sum_i D_i K_i D_i`` as one scikit-learn kernel on X = (rho, phi_1, ...)."""
     from sklearn.gaussian_process.kernels import Kernel as SkKernel
-    from lpvff.kernels import ConstantKernel
+    from lpvff.gp.kernels import ConstantKernel
 
     blocks = [(b.kernel, isinstance(b.kernel, ConstantKernel)) for b in est.blocks]
 
@@ -187,7 +187,7 @@ def sklearn_ratio(n_full: int = 100000, budget: float = 60.0, memory: float = 2e
     from sklearn.gaussian_process import GaussianProcessRegressor
     from sklearn.gaussian_process.kernels import WhiteKernel
     from threadpoolctl import threadpool_limits
-    from lpvff.estimator import KernelEstimator
+    from lpvff.gp.estimator import KernelEstimator
 
     d, reg, w, ks = _plant_problem(n_full)
     full, t_full, l_full = timed(KernelEstimator(dict(ks), solver="scalable", noise_variance=1e-6).fit, d["rho"], reg, w)
@@ -234,8 +234,8 @@ def sklearn_ratio(n_full: int = 100000, budget: float = 60.0, memory: float = 2e
 
 # -------------------------------------------------------------- scaling
 def scaling_sweep(ns) -> dict:
-    from lpvff.dataio import save_record
-    from lpvff.plant import TwoMassSpringDamper
+    from lpvff.data.io import save_record
+    from lpvff.systems.plant import TwoMassSpringDamper
 
     rows = []
     with tempfile.TemporaryDirectory() as tmp:

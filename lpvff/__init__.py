@@ -3,7 +3,7 @@
 A reproduction of van Haren, Blanken & Oomen (IFAC 2023) and what goes beyond it.  The public
 names, layer by layer (imports run downward only; ``tests/test_layers.py`` checks it):
 
-data and systems   :class:`Record`, :func:`load_record` (``lpvff.dataio``); the paper's plant,
+data and systems   :class:`Record`, :func:`load_record` (``lpvff.data.io``); the paper's plant,
                    controller, trajectories and closed-loop simulator (``plant``, ``controller``,
                    ``trajectory``, ``simulation``); ``signals`` (integrals, derivatives, filters,
                    noise level)
@@ -18,9 +18,9 @@ command line       ``cli`` (``python -m lpvff``)
 
 __version__ = "0.2.0"
 
-_PUBLIC = {"Record": "dataio", "load_record": "dataio", "KernelEstimator": "estimator",
-           "ModelSpec": "model", "FeedforwardModel": "model", "load_model": "model",
-           "identify": "identification", "diagnose": "diagnosis"}
+_PUBLIC = {"Record": "data.io", "load_record": "data.io", "KernelEstimator": "gp.estimator",
+           "ModelSpec": "model.spec", "FeedforwardModel": "model.spec", "load_model": "model.spec",
+           "identify": "identification.identify", "diagnose": "diagnosis.search"}
 __all__ = [*_PUBLIC, "__version__"]
 
 

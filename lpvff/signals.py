@@ -19,7 +19,7 @@ from math import comb
 
 import numpy as np
 
-from .errors import DataError
+from lpvff.errors import DataError
 
 
 def sample_time(t) -> float:

@@ -1,15 +1,15 @@
-"""Physics and mathematics behind chapters 1-2 (lpvff.analysis)."""
+"""Physics and mathematics behind chapters 1-2 (lpvff.studies.analysis)."""
 import numpy as np
 import pytest
 import sympy as sp
 
-from lpvff import analysis as A
-from lpvff.benchmark import BenchmarkSettings
+from lpvff.studies import analysis as A
+from lpvff.studies.benchmark import BenchmarkSettings
 from lpvff.errors import LpvffError
-from lpvff.feedforward import polynomial_model
-from lpvff.functions import Analytic, constant
-from lpvff.plant import TwoMassSpringDamper
-from lpvff.simulation import simulate
+from lpvff.model.paper import polynomial_model
+from lpvff.gp.functions import Analytic, constant
+from lpvff.systems.plant import TwoMassSpringDamper
+from lpvff.systems.simulation import simulate
 
 P = TwoMassSpringDamper()
 S = BenchmarkSettings()
@@ -76,7 +76,7 @@ def test_true_snap_force_is_second_derivative_of_theta_times_acceleration():
 
 
 def test_margins_table_rows_follow_the_input():
-    from lpvff.controller import loop_margins
+    from lpvff.systems.controller import loop_margins
 
     rows = loop_margins(S.controller, P, [0.2, 0.5])
     text = A.margins_table(rows)

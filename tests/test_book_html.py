@@ -18,7 +18,7 @@ after rendering is then inspected.  Checked, for every page listed in ``_toc.yml
 * no image appears twice on a page, and every image has an alt text of its own;
 * no display equation is wider than its box in a 1280-pixel window (it would be cut off or need a
   scroll bar), and no figure drawn by matplotlib is shrunk so far that its smallest lettering
-  (``lpvff.plotting.MIN_FONT_PT`` at 100 dpi) falls below 9 pt on the page;
+  (``lpvff.studies.plotting.MIN_FONT_PT`` at 100 dpi) falls below 9 pt on the page;
 * glued numbers are written for reading (no ``1.5e+04``), and no link text carries raw LaTeX.
 
 Two static checks need no build: every code line of every notebook is at most 100 characters, and
@@ -478,14 +478,14 @@ def test_layout_probe_sees_the_page():
 def test_figures_keep_their_lettering_readable(layout, name):
     """A matplotlib figure (hash-named image) shown at s times its natural width has its smallest
     letters at MIN_FONT_PT * 100 / 96 * s points on the page; that must be at least 9 pt."""
-    from lpvff.plotting import MIN_FONT_PT
+    from lpvff.studies.plotting import MIN_FONT_PT
     least = 9.0 / (MIN_FONT_PT * 100 / 96)
     small = [(img["src"].rsplit("/", 1)[-1][:12], round(img["shown"] / img["natural"], 2))
              for img in layout[name]["images"]
              if HASHED_IMAGE.search(img["src"] or "") and img["natural"]
              and img["shown"] / img["natural"] < least]
     assert not small, (f"{name}: figures shown at less than {least:.2f} of their natural width at "
-                       f"{WINDOW_WIDTH} px (draw them at lpvff.plotting.TEXT_WIDTH_IN): {small}")
+                       f"{WINDOW_WIDTH} px (draw them at lpvff.studies.plotting.TEXT_WIDTH_IN): {small}")
 
 
 @pytest.mark.parametrize("name", PAGES)
@@ -564,9 +564,9 @@ FONTSIZE = re.compile(r"\b(?:fontsize|labelsize|titlesize)\s*=\s*(\d+(?:\.\d+)?)
 @pytest.mark.parametrize("path", NOTEBOOKS, ids=lambda p: p.stem)
 def test_figures_use_the_book_style(path):
     """A notebook that draws with matplotlib sets the book's style (figure width, fonts) and sets
-    no font smaller than lpvff.plotting.MIN_FONT_PT: with the page check of the figures' scale this
+    no font smaller than lpvff.studies.plotting.MIN_FONT_PT: with the page check of the figures' scale this
     keeps every letter at 9 pt or more."""
-    from lpvff.plotting import MIN_FONT_PT
+    from lpvff.studies.plotting import MIN_FONT_PT
     code = "\n".join("".join(c["source"]) for c in _notebook_cells(path) if c["cell_type"] == "code")
     if "plt.subplots" not in code and "plt.figure" not in code:
         return

@@ -1,4 +1,4 @@
-"""Tests of the command-line plumbing (lpvff.cli), with fake numerical layers.
+"""Tests of the command-line plumbing (lpvff.cli.main), with fake numerical layers.
 
 The numerical functions (run_benchmark, identify_record, diagnose) are
 replaced by fakes injected into ``sys.modules``, so these tests exercise only
@@ -17,9 +17,11 @@ import types
 import numpy as np
 import pytest
 
-from lpvff import benchmark, cli, diagnosis
-from lpvff.cli import main, to_jsonable
-from lpvff.dataio import Record, save_record
+from lpvff.studies import benchmark
+from lpvff.cli import main as cli
+from lpvff.diagnosis import search as diagnosis
+from lpvff.cli.main import main, to_jsonable
+from lpvff.data.io import Record, save_record
 from lpvff.errors import LpvffError, SolverError
 
 
@@ -45,7 +47,7 @@ _HOME = {"identify_record": cli, "diagnose": diagnosis, "run_benchmark": benchma
 
 def install(monkeypatch, **attrs):
     """Replace the numerical functions the command line calls by fakes (where it looks them up:
-    ``identify_record`` in lpvff.cli, the lazily imported ``diagnose`` and ``run_benchmark`` in
+    ``identify_record`` in lpvff.cli.main, the lazily imported ``diagnose`` and ``run_benchmark`` in
     their modules)."""
     for k, v in attrs.items():
         monkeypatch.setattr(_HOME[k], k, v)
@@ -519,9 +521,9 @@ def test_diagnose_model_with_plot_is_refused_in_one_line(data_file, tmp_path, ca
 
 
 def _snap_model_file(tmp_path):
-    from lpvff.basis import HilbertBasis
-    from lpvff.functions import BasisExpansion, constant
-    from lpvff.model import FeedforwardModel, ModelSpec
+    from lpvff.gp.basis import HilbertBasis
+    from lpvff.gp.functions import BasisExpansion, constant
+    from lpvff.model.spec import FeedforwardModel, ModelSpec
 
     model = FeedforwardModel(ModelSpec.paper(), {
         "velocity": constant(0.1), "acceleration": constant(1.5),
@@ -534,7 +536,7 @@ def _snap_model_file(tmp_path):
 def test_feedforward_outside_the_range_is_refused_unless_extrapolate(tmp_path, capsys):
     """A reference 12 % of the range beyond it: refused in one line; with --extrapolate written, with
     a warning that says how far (in rho and in % of the range) and that theta is the prior's there."""
-    from lpvff.model import Reference
+    from lpvff.model.spec import Reference
 
     path, model = _snap_model_file(tmp_path)
     t = np.arange(2000) * 1e-3
@@ -573,7 +575,7 @@ def test_a_model_file_nested_1000_levels_deep_is_one_line(tmp_path, data_file, c
 
 
 def test_json_depth_ignores_brackets_in_strings(tmp_path):
-    from lpvff.dataio import check_json_depth
+    from lpvff.data.io import check_json_depth
 
     path = tmp_path / "s.json"
     path.write_text(json.dumps({"a": "[" * 500 + '\\"{' * 100, "b": [[1]]}))

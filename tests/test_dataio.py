@@ -1,11 +1,11 @@
-"""Tests of lpvff.dataio: reading, checking and writing records."""
+"""Tests of lpvff.data.io: reading, checking and writing records."""
 
 import os
 
 import numpy as np
 import pytest
 
-from lpvff.dataio import Record, check_rho_spread, load_record, load_reference, save_record
+from lpvff.data.io import Record, check_rho_spread, load_record, load_reference, save_record
 from lpvff.errors import DataError, LpvffError
 
 
@@ -549,7 +549,7 @@ def test_folder_errors(tmp_path):
 @pytest.mark.parametrize("what", ["nan", "jitter", "experiment", "saturation"])
 def test_checks_are_block_wise_and_exact_across_blocks(tmp_path, monkeypatch, what):
     """With 64-row blocks every check still finds the fault at its row (a fault past a block edge)."""
-    import lpvff.dataio as dataio
+    import lpvff.data.io as dataio
     monkeypatch.setattr(dataio, "BLOCK", 64)
     cols = make_columns(n=2000)
     if what == "nan":

@@ -1,4 +1,4 @@
-"""Finding and fetching the measured data sets (lpvff.datasets).
+"""Finding and fetching the measured data sets (lpvff.data.datasets).
 
 The fetch is tested for real: pooch downloads the robot runs from a web server on the loopback
 interface that serves them under the source repository's paths, and checks their md5 sums.
@@ -12,7 +12,7 @@ from pathlib import Path
 
 import pytest
 
-from lpvff import datasets
+from lpvff.data import datasets
 from lpvff.errors import DataError
 
 MIRROR = datasets._mirror("robot")

@@ -1,4 +1,4 @@
-"""Tests of lpvff.diagnosis: evidence identities, undeclared effects in simulated closed-loop
+"""Tests of lpvff.diagnosis.search: evidence identities, undeclared effects in simulated closed-loop
 data (found, named, quantified, compensated), silence on data without an effect, and the
 published EMPS inverse-model numbers."""
 
@@ -8,13 +8,13 @@ import json
 import numpy as np
 import pytest
 
-from lpvff import datasets
+from lpvff.data import datasets
 
-from lpvff import diagnosis as D
-from lpvff.dataio import Record
+from lpvff.diagnosis import search as D
+from lpvff.data.io import Record
 from lpvff.errors import DataError
-from lpvff.simulation import simulate
-from lpvff.trajectory import Bounds, multi_move
+from lpvff.systems.simulation import simulate
+from lpvff.systems.trajectory import Bounds, multi_move
 
 TS = 2e-3
 FC, F0, A_COG, P_COG, DELAY, K_POS = 0.3, 0.2, 0.2, 0.05, 4e-3, 1.0
@@ -380,7 +380,7 @@ def test_diagnose_model_file_gives_the_diagnosed_force(diagnosed, trajectory, tm
     """diagnose's JSON is a model file: lpvff.load_model rebuilds it, and the model layer's force (the
     chain rule of u_ff = d2/dt2 w_ff on the spec's w-domain terms) equals the diagnosis's own
     force-domain evaluation of the same model, two independent implementations."""
-    from lpvff.model import load_model
+    from lpvff.model.spec import load_model
 
     _, _, result = diagnosed(name)
     path = tmp_path / "diag.json"
@@ -393,7 +393,7 @@ def test_diagnose_model_file_gives_the_diagnosed_force(diagnosed, trajectory, tm
 
 # ------------------------------------------------------ diagnose --model SPEC (a declared model)
 def _axis_record(disturbance, seed=0):
-    from lpvff.benchmark import BenchmarkSettings
+    from lpvff.studies.benchmark import BenchmarkSettings
 
     s = BenchmarkSettings()
     traj = multi_move([0.2, 0.8, 0.3, 0.7, 0.2], Bounds(0.5, 1.0, 4.0, 16.0), Ts=s.Ts, dwell=0.2)
@@ -404,7 +404,7 @@ def _axis_record(disturbance, seed=0):
 
 
 def _declared_paper(noise="increments"):
-    from lpvff.model import ModelSpec
+    from lpvff.model.spec import ModelSpec
 
     return ModelSpec.from_dict({"terms": [{"name": "velocity", "regressor": "integral"},
                                           {"name": "acceleration", "regressor": "position"},

@@ -5,9 +5,9 @@ import os
 import numpy as np
 import pytest
 
-from lpvff.basis import HilbertBasis
-from lpvff.estimator import KernelEstimator, WeightStatistics
-from lpvff.kernels import ConstantKernel, SquaredExponential
+from lpvff.gp.basis import HilbertBasis
+from lpvff.gp.estimator import KernelEstimator, WeightStatistics
+from lpvff.gp.kernels import ConstantKernel, SquaredExponential
 
 try:
     import distributed  # noqa: F401
@@ -29,7 +29,7 @@ def _data(n=200_000, seed=0):
 
 @pytest.fixture(scope="module")
 def cluster():
-    from lpvff.distributed import reduction_on
+    from lpvff.gp.distributed import reduction_on
 
     with reduction_on(workers=2) as client:
         yield client
@@ -37,7 +37,7 @@ def cluster():
 
 @needs_dask
 def test_statistics_on_two_worker_processes_equal_the_in_process_ones(cluster):
-    from lpvff.distributed import reduce_on
+    from lpvff.gp.distributed import reduce_on
 
     rho, reg, w = _data()
     bases = {"a": None, "s": HilbertBasis(0.5, 0.4, 24)}
@@ -63,7 +63,7 @@ def test_statistics_on_two_worker_processes_equal_the_in_process_ones(cluster):
 
 @needs_dask
 def test_a_fit_through_the_cluster_equals_the_fit_in_process(cluster):
-    from lpvff import estimator
+    from lpvff.gp import estimator
 
     rho, reg, w = _data(60_000, seed=1)
     kernels = {"a": ConstantKernel(1.0), "s": SquaredExponential(1.0, 0.3)}

@@ -3,8 +3,8 @@ import numpy as np
 import pytest
 
 from lpvff.errors import SolverError
-from lpvff.estimator import EXACT_MAX_N, HilbertBasis, KernelEstimator
-from lpvff.kernels import ConstantKernel, SquaredExponential
+from lpvff.gp.estimator import EXACT_MAX_N, HilbertBasis, KernelEstimator
+from lpvff.gp.kernels import ConstantKernel, SquaredExponential
 
 
 def problem(N=250, noise=0.05, seed=0):

@@ -1,4 +1,4 @@
-"""Fault injection: records with the faults of real test rigs, and what lpvff.faults.screen does.
+"""Fault injection: records with the faults of real test rigs, and what lpvff.data.faults.screen does.
 
 The clean record is a closed-loop simulation of the paper's plant (feedback only) over a
 0.2 -> 0.8 -> 0.2 m move with 0.5 s rests: 2951 samples at Ts = 2 ms, simulated once noise-free
@@ -10,12 +10,12 @@ import tracemalloc
 import numpy as np
 import pytest
 
-from lpvff.benchmark import BenchmarkSettings
-from lpvff.dataio import Record, load_record, save_record
+from lpvff.studies.benchmark import BenchmarkSettings
+from lpvff.data.io import Record, load_record, save_record
 from lpvff.errors import DataError
-from lpvff.faults import screen
-from lpvff.simulation import simulate
-from lpvff.trajectory import Bounds, multi_move
+from lpvff.data.faults import screen
+from lpvff.systems.simulation import simulate
+from lpvff.systems.trajectory import Bounds, multi_move
 
 # the record of the issue (a move bounded by v 0.5, a 1, j 4, snap 16): the benchmark's settings
 # otherwise, independent of the snap bound the benchmark calibrates
@@ -95,8 +95,8 @@ def test_encoder_glitch_seen_by_the_controller_repairs_y_only():
 
 def test_force_with_a_snap_feedforward_is_not_a_glitch():
     """With the true dynamic-LPV feedforward u steps at every snap break: no false outlier."""
-    from lpvff.feedforward import true_feedforwards
-    from lpvff.plant import TwoMassSpringDamper
+    from lpvff.model.paper import true_feedforwards
+    from lpvff.systems.plant import TwoMassSpringDamper
 
     s = BenchmarkSettings()
     tr = multi_move((0.2, 0.8, 0.2), BOUNDS, Ts=s.Ts, dwell=0.5)
@@ -412,7 +412,7 @@ def test_1e7_row_folder_is_checked_block_wise(tmp_path):
 
 @pytest.fixture(scope="module")
 def emps_records():
-    from lpvff.datasets import load_emps
+    from lpvff.data.datasets import load_emps
     try:
         return load_emps("estimation"), load_emps("validation")
     except DataError as exc:

@@ -1,7 +1,7 @@
 """One term with an all-ones regressor is plain GP regression: compare with scikit-learn.
 
 With ``Phi = I`` eq. (16) is ``K (K + sigma_n^2 I)^-1 w``, the GP posterior mean, so
-:class:`~lpvff.estimator.KernelEstimator` must reproduce scikit-learn's
+:class:`~lpvff.gp.estimator.KernelEstimator` must reproduce scikit-learn's
 ``GaussianProcessRegressor`` (kernel ``ConstantKernel * RBF + WhiteKernel``, no optimiser)
 in the predictive mean, the latent standard deviation and the log marginal likelihood.
 The estimator scales the data to unit RMS internally and its hyperparameters are in
@@ -13,8 +13,8 @@ from sklearn.gaussian_process import GaussianProcessRegressor
 from sklearn.gaussian_process import kernels as sk
 from threadpoolctl import threadpool_limits
 
-from lpvff.estimator import KernelEstimator
-from lpvff.kernels import SquaredExponential
+from lpvff.gp.estimator import KernelEstimator
+from lpvff.gp.kernels import SquaredExponential
 
 VAR, ELL, NOISE = 0.8, 0.15, 4e-3
 

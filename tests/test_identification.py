@@ -6,12 +6,12 @@ import sys
 import numpy as np
 import pytest
 
-from lpvff.benchmark import BenchmarkSettings
-from lpvff.dataio import save_record
-from lpvff.identification import identify
-from lpvff.plant import TwoMassSpringDamper
-from lpvff.simulation import simulate
-from lpvff.trajectory import Bounds, multi_move
+from lpvff.studies.benchmark import BenchmarkSettings
+from lpvff.data.io import save_record
+from lpvff.identification.identify import identify
+from lpvff.systems.plant import TwoMassSpringDamper
+from lpvff.systems.simulation import simulate
+from lpvff.systems.trajectory import Bounds, multi_move
 
 P = TwoMassSpringDamper()
 S = BenchmarkSettings()
@@ -66,8 +66,8 @@ def test_identify_command_on_a_csv_record(there_and_back, tmp_path):
 def test_record_that_does_not_start_at_zero_needs_the_initial_conditions(there_and_back):
     """Using y instead of y - y0 (w(0) = w'(0) = 0 ignored) ruins the velocity parameter."""
     from lpvff import signals
-    from lpvff.estimator import KernelEstimator
-    from lpvff.identification import default_kernels
+    from lpvff.gp.estimator import KernelEstimator
+    from lpvff.identification.identify import default_kernels
     d = there_and_back
     reg = {"velocity": signals.integral(d.t, d.y), "acceleration": d.y,
            "snap": signals.second_derivative(d.t, d.y)}
@@ -81,7 +81,7 @@ def test_record_that_does_not_start_at_zero_needs_the_initial_conditions(there_a
 def test_positions_are_measured_from_the_mean_of_the_leading_rest():
     """rest_origin: the mean of the leading rest, within sigma / sqrt(samples) of the true start, where
     the first sample alone is off by sigma; a record that does not start at rest keeps its first sample."""
-    from lpvff.identification import rest_origin
+    from lpvff.identification.identify import rest_origin
 
     t = 2e-3 * np.arange(2000)
     y = 0.2 + 0.3 * (1 + np.tanh((t - 2.0) / 0.1)) / 2          # rests for about 1.5 s, then moves

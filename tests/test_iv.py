@@ -1,13 +1,14 @@
-"""Instrumental variables from the reference (lpvff.iv, paper Remark 8)."""
+"""Instrumental variables from the reference (lpvff.identification.iv, paper Remark 8)."""
 import numpy as np
 import pytest
 from threadpoolctl import threadpool_limits
 
-from lpvff import iv, signals
-from lpvff import noise_study as ns
+from lpvff import signals
+from lpvff.identification import iv
+from lpvff.studies import noise_study as ns
 from lpvff.errors import DataError
-from lpvff.identification import identify
-from lpvff.plant import TwoMassSpringDamper
+from lpvff.identification.identify import identify
+from lpvff.systems.plant import TwoMassSpringDamper
 
 PLANT = TwoMassSpringDamper()
 RHO = np.linspace(0.25, 0.75, 51)

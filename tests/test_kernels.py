@@ -3,7 +3,7 @@ import numpy as np
 import pytest
 from scipy import integrate
 
-from lpvff.kernels import ConstantKernel, SquaredExponential
+from lpvff.gp.kernels import ConstantKernel, SquaredExponential
 
 X = np.linspace(0.0, 1.0, 7)
 Y = np.linspace(0.05, 0.95, 5)

@@ -12,8 +12,8 @@ import itertools
 import numpy as np
 import pytest
 
-from lpvff.basis import HilbertBasis, TensorHilbertBasis
-from lpvff.kernels import ConstantKernel, SquaredExponential
+from lpvff.gp.basis import HilbertBasis, TensorHilbertBasis
+from lpvff.gp.kernels import ConstantKernel, SquaredExponential
 
 RNG = np.random.default_rng(3)
 X2 = RNG.uniform(-1.0, 1.0, (9, 2)) * [1.0, 2.0]

@@ -10,12 +10,13 @@ import numpy as np
 import pytest
 from scipy import linalg
 
-from lpvff import functions, identification as idm
-from lpvff.basis import TrigBasis
+from lpvff.gp import functions
+from lpvff.identification import identify as idm
+from lpvff.gp.basis import TrigBasis
 from lpvff.errors import LpvffError
-from lpvff.estimator import KernelEstimator
-from lpvff.kernels import ConstantKernel, SquaredExponential, SumKernel, TrigKernel
-from lpvff.model import FeedforwardModel, ModelSpec, Term
+from lpvff.gp.estimator import KernelEstimator
+from lpvff.gp.kernels import ConstantKernel, SquaredExponential, SumKernel, TrigKernel
+from lpvff.model.spec import FeedforwardModel, ModelSpec, Term
 
 
 def features(rho, K):

@@ -1,17 +1,17 @@
-"""The feedforward model as data (lpvff.model, lpvff.functions): u_ff = d^n/dt^n w_ff exactly, its
+"""The feedforward model as data (lpvff.model.spec, lpvff.gp.functions): u_ff = d^n/dt^n w_ff exactly, its
 static and LTI limits, specs and model files (and what a hostile one gets), the drive table."""
 import json
 
 import numpy as np
 import pytest
 
-from lpvff.benchmark import BenchmarkSettings
+from lpvff.studies.benchmark import BenchmarkSettings
 from lpvff.errors import LpvffError
-from lpvff.feedforward import plant_model, polynomial_model, true_feedforwards
-from lpvff.functions import Analytic, BasisExpansion, constant
-from lpvff.basis import HilbertBasis
-from lpvff.model import FeedforwardModel, ModelSpec, Reference, Term, load_model, regressors
-from lpvff.plant import TwoMassSpringDamper
+from lpvff.model.paper import plant_model, polynomial_model, true_feedforwards
+from lpvff.gp.functions import Analytic, BasisExpansion, constant
+from lpvff.gp.basis import HilbertBasis
+from lpvff.model.spec import FeedforwardModel, ModelSpec, Reference, Term, load_model, regressors
+from lpvff.systems.plant import TwoMassSpringDamper
 
 P = TwoMassSpringDamper()
 TRAJ = BenchmarkSettings().trajectory()
@@ -176,8 +176,8 @@ def test_export_interpolation_error_falls_with_the_square_of_the_spacing():
 
 def test_representer_jet_in_one_pass_equals_the_derivative_kernels():
     """The fast path (one exp for theta, theta', theta'') against the kernel's own derivative kernels."""
-    from lpvff.functions import ParameterFunction, Representer
-    from lpvff.kernels import SquaredExponential
+    from lpvff.gp.functions import ParameterFunction, Representer
+    from lpvff.gp.kernels import SquaredExponential
 
     rng = np.random.default_rng(0)
     r = Representer(SquaredExponential(2.0, 0.3), rng.uniform(0, 1, 50), rng.normal(size=50))
@@ -260,9 +260,9 @@ def test_force_placed_terms_feedforward_is_theta_times_g_and_the_total_stays_exa
 
 def _axis(disturbance, targets=(0.2, 0.8, 0.3, 0.7, 0.2), seed=0):
     """The benchmark's two-mass axis under its controller, feedback only, 1e-8 m position noise."""
-    from lpvff.dataio import Record
-    from lpvff.simulation import simulate
-    from lpvff.trajectory import Bounds, multi_move
+    from lpvff.data.io import Record
+    from lpvff.systems.simulation import simulate
+    from lpvff.systems.trajectory import Bounds, multi_move
 
     s = BenchmarkSettings()
     traj = multi_move(list(targets), Bounds(0.5, 1.0, 4.0, 16.0), Ts=s.Ts, dwell=0.2)
@@ -281,9 +281,9 @@ def test_a_force_over_the_position_is_learned_inside_the_integral_and_compensate
     """A spring plus a Gaussian bump on the motor mass: identify with a force-placed SE term over y
     recovers it over the travel (measured: 0.06 % of its peak), and on a reference the fit never saw
     the closed-loop tracking error falls >= 100x against the paper's model (measured: ~4e4x)."""
-    from lpvff.identification import identify
-    from lpvff.simulation import simulate
-    from lpvff.trajectory import Bounds, multi_move
+    from lpvff.identification.identify import identify
+    from lpvff.systems.simulation import simulate
+    from lpvff.systems.trajectory import Bounds, multi_move
 
     dist = lambda t, x: _pose_force(x[0])
     record, s = _axis(dist)
@@ -304,8 +304,8 @@ def test_a_disturbance_at_a_fixed_frequency_is_a_nuisance_term():
     """0.05 N at 0.3 Hz, not a function of the motion: without a term for it theta_snap is far off
     (measured: 100 %); fitted as a nuisance sinusoid it is within 5 % (measured 0.02 %), the nuisance
     amplitude and phase are the disturbance's, and the feedforward leaves it out."""
-    from lpvff.identification import identify
-    from lpvff.plant import TwoMassSpringDamper
+    from lpvff.identification.identify import identify
+    from lpvff.systems.plant import TwoMassSpringDamper
 
     record, _ = _axis(lambda t, x: 0.05 * np.sin(2 * np.pi * 0.3 * t + 0.4) * np.ones(x.shape[1]))
     g = np.linspace(0.25, 0.75, 11)

@@ -1,4 +1,4 @@
-"""Identification from noisy closed-loop data (lpvff.identification, lpvff.noise_study; paper Remarks 7-8)."""
+"""Identification from noisy closed-loop data (lpvff.identification.identify, lpvff.studies.noise_study; paper Remarks 7-8)."""
 import json
 import subprocess
 import sys
@@ -7,13 +7,13 @@ import numpy as np
 import pytest
 from threadpoolctl import threadpool_limits
 
-from lpvff import noise_study as ns
+from lpvff.studies import noise_study as ns
 from lpvff import signals
 from lpvff.errors import DataError
-from lpvff.identification import identify, paper_regressors
-from lpvff.estimator import integrate_length_scale
-from lpvff.kernels import SquaredExponential
-from lpvff.plant import TwoMassSpringDamper
+from lpvff.identification.identify import identify, paper_regressors
+from lpvff.gp.estimator import integrate_length_scale
+from lpvff.gp.kernels import SquaredExponential
+from lpvff.systems.plant import TwoMassSpringDamper
 
 PLANT = TwoMassSpringDamper()
 RHO = np.linspace(0.25, 0.75, 51)

@@ -2,7 +2,7 @@
 import numpy as np
 import pytest
 
-from lpvff.plant import TwoMassSpringDamper
+from lpvff.systems.plant import TwoMassSpringDamper
 
 P = TwoMassSpringDamper()
 RHO = np.linspace(0.2, 0.8, 13)

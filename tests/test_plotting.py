@@ -1,4 +1,4 @@
-"""The plot glue of chapters 3 and 4 (lpvff.plotting): it draws the arrays it is given, nothing else.
+"""The plot glue of chapters 3 and 4 (lpvff.studies.plotting): it draws the arrays it is given, nothing else.
 
 The chapters compute their results in their cells (eq. 16, the marginal likelihood, eq. 24) and
 pass arrays to these helpers.  The tests check that what is drawn is those arrays: the grid maximum
@@ -14,9 +14,9 @@ matplotlib.use("Agg")
 import numpy as np
 import pytest
 
-from lpvff import plotting as lp
+from lpvff.studies import plotting as lp
 from lpvff.errors import LpvffError
-from lpvff.plant import TwoMassSpringDamper
+from lpvff.systems.plant import TwoMassSpringDamper
 
 
 def test_module_is_plot_glue_only():

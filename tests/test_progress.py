@@ -1,7 +1,7 @@
 """The progress line: written only to a terminal, silent otherwise or when quiet."""
 import io
 
-from lpvff.progress import Progress
+from lpvff.cli.progress import Progress
 
 
 class Tty(io.StringIO):

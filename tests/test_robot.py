@@ -1,20 +1,20 @@
-"""Reader of the robot recordings (lpvff.robot): units, link-side conversion, contract files, errors."""
+"""Reader of the robot recordings (lpvff.data.robot): units, link-side conversion, contract files, errors."""
 import os
 
 import numpy as np
 import pytest
 import scipy.io
 
-from lpvff import datasets, robot as rb
+from lpvff.data import datasets, robot as rb
 from lpvff.errors import DataError
-from lpvff.identification import identify
-from lpvff.model import ModelSpec, Reference, Term
+from lpvff.identification.identify import identify
+from lpvff.model.spec import ModelSpec, Reference, Term
 
-DATA = None   # the folder of the recordings, set by need_data() (found by lpvff.datasets)
+DATA = None   # the folder of the recordings, set by need_data() (found by lpvff.data.datasets)
 
 
 def need_data():
-    """Find the recordings through lpvff.datasets; skip (fail when CI is set) if none is reachable."""
+    """Find the recordings through lpvff.data.datasets; skip (fail when CI is set) if none is reachable."""
     global DATA
     try:
         DATA = os.fspath(datasets.robot_paths()["A"].parent)

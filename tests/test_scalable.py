@@ -12,11 +12,11 @@ import numpy as np
 import pytest
 
 from lpvff import signals
-from lpvff.dataio import save_record
-from lpvff.estimator import EXACT_MAX_N, HilbertBasis, KernelEstimator
-from lpvff.identification import default_kernels, paper_regressors
-from lpvff.kernels import SquaredExponential
-from lpvff.plant import TwoMassSpringDamper
+from lpvff.data.io import save_record
+from lpvff.gp.estimator import EXACT_MAX_N, HilbertBasis, KernelEstimator
+from lpvff.identification.identify import default_kernels, paper_regressors
+from lpvff.gp.kernels import SquaredExponential
+from lpvff.systems.plant import TwoMassSpringDamper
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -3,10 +3,10 @@ import numpy as np
 import pytest
 
 from lpvff import signals
-from lpvff.benchmark import BenchmarkSettings
-from lpvff.feedforward import true_feedforwards
-from lpvff.plant import TwoMassSpringDamper
-from lpvff.simulation import simulate
+from lpvff.studies.benchmark import BenchmarkSettings
+from lpvff.model.paper import true_feedforwards
+from lpvff.systems.plant import TwoMassSpringDamper
+from lpvff.systems.simulation import simulate
 
 S = BenchmarkSettings()
 P = TwoMassSpringDamper()

@@ -2,9 +2,9 @@
 import numpy as np
 import pytest
 
-from lpvff.basis import HilbertBasis
-from lpvff.estimator import KernelEstimator, WeightStatistics
-from lpvff.kernels import ConstantKernel, SquaredExponential
+from lpvff.gp.basis import HilbertBasis
+from lpvff.gp.estimator import KernelEstimator, WeightStatistics
+from lpvff.gp.kernels import ConstantKernel, SquaredExponential
 
 
 def problem(N=3000, noise=0.05, seed=0):
@@ -146,7 +146,7 @@ def test_fit_statistics_refuses_a_mismatched_layout():
 def test_length_scale_groups_serve_every_grid_point_at_least_as_well_as_its_own_basis():
     """Each grid point's share of a basis: a domain at least as wide as its own rule's and a frequency
     cut-off at least as high, so the reduced-rank error is no larger than with its own basis."""
-    from lpvff.estimator import GRID_MAX_BASIS, _length_scale_groups
+    from lpvff.gp.estimator import GRID_MAX_BASIS, _length_scale_groups
 
     rr = (0.2, 0.8)
     ells = np.exp(np.linspace(np.log(0.012), np.log(12.0), 13))
@@ -170,7 +170,7 @@ def test_length_scale_groups_serve_every_grid_point_at_least_as_well_as_its_own_
 
 
 def test_one_pass_mixture_equals_the_per_grid_point_refit():
-    from lpvff.estimator import integrate_length_scale
+    from lpvff.gp.estimator import integrate_length_scale
 
     rho, reg, w = problem(N=2000, noise=0.2)
     est = KernelEstimator(kernels(), noise_variance=1e-2, solver="scalable", n_restarts=0).fit(rho, reg, w)

@@ -1,10 +1,10 @@
-"""lpvff.threads: the heavy linear algebra runs on a fixed number of BLAS threads, whatever the
+"""lpvff.gp.threads: the heavy linear algebra runs on a fixed number of BLAS threads, whatever the
 caller's thread pool, unless the user chose one."""
 import numpy  # noqa: F401 - loads the BLAS whose threads are counted
 import pytest
 from threadpoolctl import threadpool_info, threadpool_limits
 
-from lpvff.threads import LIMIT_ENV, USER_ENV, blas_limit, limited_blas
+from lpvff.gp.threads import LIMIT_ENV, USER_ENV, blas_limit, limited_blas
 
 
 def _blas_threads():

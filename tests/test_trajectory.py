@@ -1,9 +1,9 @@
-"""Tests of the snap-limited trajectory planner (lpvff.trajectory)."""
+"""Tests of the snap-limited trajectory planner (lpvff.systems.trajectory)."""
 from __future__ import annotations
 
 import numpy as np
 import pytest
-from lpvff.trajectory import Bounds, Trajectory, multi_move, phase_durations, point_to_point
+from lpvff.systems.trajectory import Bounds, Trajectory, multi_move, phase_durations, point_to_point
 
 WEIGHTS = np.array([8, 4, 2, 1])          # T = 8 t1 + 4 t2 + 2 t3 + t4
 PAPER = Bounds(v=1e-3, a=1e-2, j=0.25, d=20.0)

@@ -16,12 +16,12 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
-from .controller import LeadController, loop_margins
-from .feedforward import true_feedforwards
-from .identification import identify
-from .plant import TwoMassSpringDamper
-from .simulation import simulate
-from .trajectory import Bounds, Trajectory, point_to_point
+from lpvff.systems.controller import LeadController, loop_margins
+from lpvff.model.paper import true_feedforwards
+from lpvff.identification.identify import identify
+from lpvff.systems.plant import TwoMassSpringDamper
+from lpvff.systems.simulation import simulate
+from lpvff.systems.trajectory import Bounds, Trajectory, point_to_point
 
 PAPER_RMS = {"lti": 9.9e-8, "static_lpv": 5.9e-8, "dynamic_lpv": 1.4e-9}
 

@@ -1,14 +1,14 @@
-"""Robustness sweep of :func:`lpvff.diagnosis.diagnose`: a simulated plant with one undeclared effect
+"""Robustness sweep of :func:`lpvff.diagnosis.search.diagnose`: a simulated plant with one undeclared effect
 (or none) under settings the diagnosis is not told (sample time, reference, noise, how the effect
 is implemented). Book chapter 5 shows its table."""
 from __future__ import annotations
 
 import numpy as np
 
-from lpvff.dataio import Record
-from lpvff.diagnosis import diagnose
-from lpvff.simulation import simulate
-from lpvff.trajectory import Bounds, multi_move
+from lpvff.data.io import Record
+from lpvff.diagnosis.search import diagnose
+from lpvff.systems.simulation import simulate
+from lpvff.systems.trajectory import Bounds, multi_move
 
 __all__ = ["robustness_sweep", "sweep_cases"]
 

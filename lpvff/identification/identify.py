@@ -1,8 +1,8 @@
 """Identification of a feedforward model from closed-loop data (paper Procedure 1 and its noisy variants).
 
 In ``w = I^n u`` (the n-fold integral of the force; n = 2 for the paper's plant) a model spec
-(:class:`lpvff.model.ModelSpec`) declares ``w = sum_i theta_i(rho) psi_i y + e``; one
-:class:`~lpvff.estimator.KernelEstimator` estimates every theta_i, hyperparameters by marginal
+(:class:`lpvff.model.spec.ModelSpec`) declares ``w = sum_i theta_i(rho) psi_i y + e``; one
+:class:`~lpvff.gp.estimator.KernelEstimator` estimates every theta_i, hyperparameters by marginal
 likelihood.  Three ways of handling the measurement (``method``):
 
 ``raw``
@@ -26,7 +26,7 @@ measure ``y`` from its first sample, which carries a noise sample.
 
 The result, :class:`Identification`, holds the fitted estimator (and the length-scale mixture when
 an SE term's length scale is integrated out), what was done to the data (:class:`Processing`), and
-gives the :class:`lpvff.model.FeedforwardModel` and the contract's JSON.
+gives the :class:`lpvff.model.spec.FeedforwardModel` and the contract's JSON.
 """
 from __future__ import annotations
 
@@ -35,15 +35,15 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from . import signals
-from .errors import DataError, LpvffError
-from .basis import HilbertBasis
-from .estimator import KernelEstimator, LengthScaleMixture, SourceRegressor, integrate_length_scale
-from .feedforward import section52
-from .kernels import ConstantKernel, SquaredExponential, SumKernel, TrigKernel
-from .model import (FRICTION, NOISE_MODELS, FeedforwardModel, ModelSpec, force_sources, nfold_integral,
+from lpvff import signals
+from lpvff.errors import DataError, LpvffError
+from lpvff.gp.basis import HilbertBasis
+from lpvff.gp.estimator import KernelEstimator, LengthScaleMixture, SourceRegressor, integrate_length_scale
+from lpvff.model.paper import section52
+from lpvff.gp.kernels import ConstantKernel, SquaredExponential, SumKernel, TrigKernel
+from lpvff.model.spec import (FRICTION, NOISE_MODELS, FeedforwardModel, ModelSpec, force_sources, nfold_integral,
                     regressors as model_regressors)
-from .threads import limits_blas
+from lpvff.gp.threads import limits_blas
 
 METHODS = ("lowpass", "raw", "filtered_output")
 RAW_NOISE_LIMIT = 1e-3
@@ -179,7 +179,7 @@ class Identification:
 
     @property
     def model(self) -> FeedforwardModel:
-        """The identified :class:`~lpvff.model.FeedforwardModel` (posterior means; nuisance columns dropped)."""
+        """The identified :class:`~lpvff.model.spec.FeedforwardModel` (posterior means; nuisance columns dropped)."""
         post = self.posterior
         return FeedforwardModel(self.spec, {c: post.parameter_function(c) for c in self.spec.columns},
                                 self.rho_range, position_range=self.position_range)
@@ -307,9 +307,9 @@ def identify(t, u, y, rho, *, spec: ModelSpec | None = None, experiment=None, me
     noise level; ``decimate``/``spacing`` the thinning (every ``spacing * fs / (2 cutoff)``-th
     sample), ``edge`` the cutoff periods dropped at each end of every experiment.  With
     ``integrate`` the length scale of a one-dimensional SE term is integrated out of the posterior
-    (noisy fits only; :func:`lpvff.estimator.integrate_length_scale`).
+    (noisy fits only; :func:`lpvff.gp.estimator.integrate_length_scale`).
 
-    ``noise_model`` (default: the spec's, :attr:`lpvff.model.ModelSpec.noise_model`): ``"w"`` (the
+    ``noise_model`` (default: the spec's, :attr:`lpvff.model.spec.ModelSpec.noise_model`): ``"w"`` (the
     paper's: white equation error on w) or ``"increments"`` (white
     error on the n-th increment of w, i.e. on the force: the same model, fitted after the n-th
     difference of both sides, per experiment).  A force the model lacks at some instant (a
@@ -525,7 +525,7 @@ def _columnwise(f, A) -> np.ndarray:
 
 
 def _sources(spec, t, rho, parts, positions, chains) -> dict:
-    """:class:`~lpvff.estimator.SourceRegressor` of each force-placed term with a rho-dependent kernel.
+    """:class:`~lpvff.gp.estimator.SourceRegressor` of each force-placed term with a rho-dependent kernel.
 
     ``positions[k]`` is the (smoothed) position of experiment ``k`` that the regressors were built from,
     ``chains[k]`` the map of one of its w-domain columns to its fitted rows (filter, rows kept): each
@@ -735,7 +735,7 @@ def to_json(ident: Identification, n: int | None = None) -> dict:
     Beyond the contract: ``theta_std`` (posterior standard deviations on the grid), ``excitation``
     and ``weakly_excited`` (per one-dimensional SE term), ``method`` (the processing),
     ``fit_quality``, ``snap_length_scale_posterior`` when a length scale was integrated out, and
-    ``model`` (:meth:`lpvff.model.FeedforwardModel.to_dict`: everything needed to rebuild theta).
+    ``model`` (:meth:`lpvff.model.spec.FeedforwardModel.to_dict`: everything needed to rebuild theta).
     """
     est = ident.estimator
     model = ident.model
@@ -802,7 +802,7 @@ def to_json(ident: Identification, n: int | None = None) -> dict:
 
 def identify_record(record, spec: ModelSpec | None = None, solver: str = "scalable", method: str = "lowpass",
                     noise_model: str | None = None):
-    """The ``identify`` command's computation on a :class:`~lpvff.dataio.Record`: ``(Identification, JSON dict)``."""
+    """The ``identify`` command's computation on a :class:`~lpvff.data.io.Record`: ``(Identification, JSON dict)``."""
     ident = identify(record.t, record.u, record.y, record.rho, spec=spec, experiment=record.experiment,
                      solver=solver, method=method, noise_model=noise_model)
     return ident, to_json(ident, n=record.n)

@@ -8,7 +8,7 @@ Two extras that the feedforward needs:
 * derivative kernels ``d^a/drho^a d^b/drho'^b k(rho, rho')`` (``dx=a, dy=b``), so the
   representer theorem gives theta', theta'' (and their variances) exactly;
 * the spectral density ``S(omega)`` of stationary kernels, used by the reduced-rank
-  (Hilbert-space) solver in :mod:`lpvff.estimator`.
+  (Hilbert-space) solver in :mod:`lpvff.gp.estimator`.
 
 A scheduling variable of several dimensions is an array ``rho`` of shape ``(N, d)``.
 :class:`SquaredExponential` then takes one length scale per dimension (ARD); derivative
@@ -29,7 +29,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .basis import TrigBasis
+from lpvff.gp.basis import TrigBasis
 
 
 def _hermite_prob(n: int, z: np.ndarray) -> np.ndarray:
@@ -319,7 +319,7 @@ class SquaredExponential(Kernel):
 class TrigKernel(Kernel):
     """A finite Fourier basis in every dimension of rho (angles in rad), as a kernel.
 
-    The features (:class:`~lpvff.basis.TrigBasis`) are all products over the d dimensions of
+    The features (:class:`~lpvff.gp.basis.TrigBasis`) are all products over the d dimensions of
     ``1, cos(k rho_j), sin(k rho_j)``, ``k = 1..order``: ``M = (2 order + 1)^d`` of them, with
     independent Gaussian weights of variances ``s_m``.  The kernel is
     ``k(rho, rho') = sum_m s_m b_m(rho) b_m(rho')``; per dimension
@@ -410,7 +410,7 @@ class TrigKernel(Kernel):
 
     def feature_variances(self, basis=None, eval_gradient=False):
         """Prior variances ``s`` (M,) of the weights of the features (``basis``, if given, must be
-        this kernel's :class:`~lpvff.basis.TrigBasis`) and ``ds/dtheta`` (M, n_theta)."""
+        this kernel's :class:`~lpvff.gp.basis.TrigBasis`) and ``ds/dtheta`` (M, n_theta)."""
         if basis is not None and (getattr(basis, "order", None) != self.order or basis.dim != self.dim):
             raise ValueError(f"a trig basis of order {self.order} in {self.dim} dimension(s) is needed")
         s = self.weights_variance
@@ -456,7 +456,7 @@ class SumKernel(Kernel):
     Hyperparameters are the parts', in order, named ``<label>_<name>`` with ``label`` the part's
     kind (``constant``, ``se``, ``trig``; with a number appended when a kind repeats); ``theta``
     and ``bounds`` concatenate the parts', and the gradient of a part's hyperparameter is that
-    part's.  In weight space (:class:`~lpvff.basis.SumBasis`) the features are the parts' side
+    part's.  In weight space (:class:`~lpvff.gp.basis.SumBasis`) the features are the parts' side
     by side, with the parts' prior variances, so the marginal likelihood tunes all together.
     """
 

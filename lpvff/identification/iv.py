@@ -3,7 +3,7 @@
 With the measured position ``y = y_true + n`` in the regressors, the equation error of the
 model in ``w`` is ``e = -(theta_a n + theta_snap(rho) n'' + theta_v int n)``: it sits inside
 the regressors, and least squares (and its kernel-regularised form) is biased towards zero
-(errors in variables; :mod:`lpvff.noise_study`).  Instruments are signals correlated with the
+(errors in variables; :mod:`lpvff.studies.noise_study`).  Instruments are signals correlated with the
 noise-free regressors but not with ``n`` (Soderstrom and Stoica 1989): built here from the
 reference ``r``, which the noise does not reach.
 
@@ -20,7 +20,7 @@ the second-difference matrix of :func:`lpvff.signals.second_derivative`).  White
 Cholesky factor ``C^T C = U^T L L^T U`` gives ``K`` equations with white errors of variance
 ``sigma^2`` (the optimal weighting for these instruments).  ``L`` needs the parameters: an
 unweighted first pass supplies them.  The equations are fitted by the package's own
-:class:`~lpvff.estimator.KernelEstimator` (its ``operator``), so the Gaussian-process prior on
+:class:`~lpvff.gp.estimator.KernelEstimator` (its ``operator``), so the Gaussian-process prior on
 ``theta_snap(rho)``, its marginal-likelihood hyperparameters and its band carry over.
 """
 from __future__ import annotations
@@ -28,14 +28,14 @@ from __future__ import annotations
 import numpy as np
 from scipy import linalg, signal, sparse
 
-from . import signals
-from .basis import HilbertBasis
-from .errors import DataError
-from .estimator import KernelEstimator, integrate_length_scale
-from .identification import (LENGTH_SCALE_GRID, NUISANCE, Identification, Processing, default_kernels,
+from lpvff import signals
+from lpvff.gp.basis import HilbertBasis
+from lpvff.errors import DataError
+from lpvff.gp.estimator import KernelEstimator, integrate_length_scale
+from lpvff.identification.identify import (LENGTH_SCALE_GRID, NUISANCE, Identification, Processing, default_kernels,
                              paper_regressors)
-from .kernels import ConstantKernel
-from .model import ModelSpec
+from lpvff.gp.kernels import ConstantKernel
+from lpvff.model.spec import ModelSpec
 
 
 def reference_instruments(t, r, n_filters: int = 3, filter_hz: float = 3.0) -> list:
@@ -93,9 +93,9 @@ def identify_iv(t, u, y, rho, r, *, n_filters: int = 3, filter_hz: float = 3.0, 
     correlation with the regressors.  ``weighting="gls"`` whitens the instrument equations
     with the equation-error model (default; the band is then honest), ``"none"`` is the plain
     projection (two-stage least squares with an i.i.d. noise model, whose band is not).
-    Kernels default to the paper's (:func:`lpvff.identification.default_kernels`) plus a constant
+    Kernels default to the paper's (:func:`lpvff.identification.identify.default_kernels`) plus a constant
     nuisance offset; with ``integrate`` the snap length scale is integrated out as in
-    :func:`lpvff.identification.identify`.  The result's processing is ``"iv"``; its
+    :func:`lpvff.identification.identify.identify`.  The result's processing is ``"iv"``; its
     ``decimation`` is 1 and every sample is fitted.
     """
     t, u, y, rho, r = (np.asarray(a, dtype=float) for a in (t, u, y, rho, r))

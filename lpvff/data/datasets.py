@@ -34,7 +34,7 @@ import os
 from pathlib import Path
 from urllib.parse import quote
 
-from lpvff.dataio import Record
+from lpvff.data.io import Record
 from lpvff.errors import DataError
 
 __all__ = ["EMPS_FILES", "ROBOT_FILES", "ROBOT_COMMIT", "emps_paths", "load_emps", "robot_paths",
@@ -209,7 +209,7 @@ def emps_paths(directory=None, fetch: bool | None = None) -> dict[str, Path]:
 
 
 def load_emps(which: str = "estimation", directory=None) -> Record:
-    """An EMPS recording as a :class:`~lpvff.dataio.Record`: u = gtau * vir [N], y = rho = qm, r = qg."""
+    """An EMPS recording as a :class:`~lpvff.data.io.Record`: u = gtau * vir [N], y = rho = qm, r = qg."""
     if which not in EMPS_FILES:
         raise DataError(f"which must be 'estimation' or 'validation', got {which!r}")
     import numpy as np

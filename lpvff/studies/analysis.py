@@ -7,7 +7,7 @@ Chapter 1 (the problem):
 
 * :func:`frozen_response` - the plant ``u -> y`` at frozen rho (python-control), its
   resonance and the peak of ``w^2 |G|``;
-* :func:`margins_table` - a text table of :func:`lpvff.controller.loop_margins` rows;
+* :func:`margins_table` - a text table of :func:`lpvff.systems.controller.loop_margins` rows;
 * :func:`frozen_inverse_series`, :func:`jerk_coefficients` - the frozen inverse expanded
   in ``s`` (which coefficients survive once the zero ``c s + k`` is accounted for);
 * :func:`snap_force_comparison` - the snap feedforward ``theta(rho) r''''`` against the
@@ -32,12 +32,12 @@ from __future__ import annotations
 
 import numpy as np
 
-from . import signals
-from .errors import LpvffError
-from .feedforward import plant_model, true_feedforwards
-from .functions import Analytic, constant
-from .plant import TwoMassSpringDamper
-from .simulation import simulate
+from lpvff import signals
+from lpvff.errors import LpvffError
+from lpvff.model.paper import plant_model, true_feedforwards
+from lpvff.gp.functions import Analytic, constant
+from lpvff.systems.plant import TwoMassSpringDamper
+from lpvff.systems.simulation import simulate
 
 HZ = 2 * np.pi
 
@@ -88,7 +88,7 @@ def frozen_response(plant: TwoMassSpringDamper, rhos, freqs_hz=None) -> dict:
 
 # ------------------------------------------------------------------ loop (ch. 1)
 def margins_table(rows) -> str:
-    """Fixed-width text table of :func:`lpvff.controller.loop_margins` rows (3 digits)."""
+    """Fixed-width text table of :func:`lpvff.systems.controller.loop_margins` rows (3 digits)."""
     head = f"{'rho [m]':>8} {'GM [dB]':>8} {'PM [deg]':>9} {'f_c [Hz]':>9} {'mod. margin':>12} {'stable':>7}"
     lines = [head, "-" * len(head)]
     for r in rows:
@@ -136,7 +136,7 @@ def jerk_coefficients(plant: TwoMassSpringDamper, rhos) -> dict:
 def snap_force_comparison(plant: TwoMassSpringDamper, trajectory, Ts: float, fd_step: float = 1e-4) -> dict:
     """``theta(rho) r''''`` vs ``d2/dt2 (theta(rho) r'')`` with ``rho = r`` on ``trajectory``.
 
-    ``true`` is the package's dynamic snap force (:class:`lpvff.model.FeedforwardModel`), ``u_dyn``
+    ``true`` is the package's dynamic snap force (:class:`lpvff.model.spec.FeedforwardModel`), ``u_dyn``
     its eq.-(24) part.  As an independent check, ``fd_error`` is the largest difference
     between ``true`` and a central finite difference (step ``fd_step``) of
     ``theta(r(t)) r''(t)``, evaluated half a sample off the grid so that no stencil
@@ -312,7 +312,7 @@ def force_offset_drift(trajectory, plant: TwoMassSpringDamper, controller, Ts: f
 
 
 def example6_parameters(plant: TwoMassSpringDamper) -> list:
-    """The four parameters of eq. (9) as :class:`lpvff.functions.ParameterFunction` objects (exact rho-derivatives).
+    """The four parameters of eq. (9) as :class:`lpvff.gp.functions.ParameterFunction` objects (exact rho-derivatives).
 
     ``theta_1 = c2``, ``theta_2 = m1 + m2 + c c2 / k``, ``theta_3 = (c (m1+m2) + c2 m1) / k``,
     ``theta_4 = m1 m2 / k``; every ``1/k(rho) = rho (L - rho) / (E A)`` is a quadratic in rho.

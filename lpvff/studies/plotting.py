@@ -21,9 +21,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from .errors import LpvffError
-from .identification import Identification, excitation
-from .kernels import SquaredExponential
+from lpvff.errors import LpvffError
+from lpvff.identification.identify import Identification, excitation
+from lpvff.gp.kernels import SquaredExponential
 
 
 TEXT_WIDTH_IN = 6.7

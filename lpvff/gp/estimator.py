@@ -23,12 +23,12 @@ Two solvers give the same posterior:
     matrix (O(N P^2)) reduces every later evaluation of the marginal likelihood
     and its gradient to P x P algebra.
 
-Constant parameters (:class:`~lpvff.kernels.ConstantKernel`) are rank one and are
+Constant parameters (:class:`~lpvff.gp.kernels.ConstantKernel`) are rank one and are
 handled in weight space by both solvers, which keeps the Gram matrix of the
 exact solver well conditioned.
 
 Two extensions serve noisy data (book chapter 6): an ``operator`` applied to ``w`` and to
-the weight-space features (the whitened instrumental-variable equations of :mod:`lpvff.iv`),
+the weight-space features (the whitened instrumental-variable equations of :mod:`lpvff.identification.iv`),
 and :func:`integrate_length_scale`, which mixes the posteriors over a grid of one kernel's
 length scale instead of plugging in the most likely one.
 
@@ -46,12 +46,12 @@ import numpy as np
 from scipy import linalg, optimize
 from scipy.linalg import lapack
 
-from . import functions
-from .basis import ConstantBasis, HilbertBasis, SumBasis, TensorHilbertBasis, TrigBasis
-from .errors import SolverError
-from .functions import ParameterFunction
-from .kernels import ConstantKernel, Kernel, SquaredExponential, SumKernel, TrigKernel
-from .threads import limits_blas
+from lpvff.gp import functions
+from lpvff.gp.basis import ConstantBasis, HilbertBasis, SumBasis, TensorHilbertBasis, TrigBasis
+from lpvff.errors import SolverError
+from lpvff.gp.functions import ParameterFunction
+from lpvff.gp.kernels import ConstantKernel, Kernel, SquaredExponential, SumKernel, TrigKernel
+from lpvff.gp.threads import limits_blas
 
 EXACT_MAX_N = 20000
 """Largest record the exact solver accepts (its Gram matrix alone is 8 N^2 bytes)."""
@@ -61,7 +61,7 @@ _CHUNK = 4096
 
 REDUCER = None
 """Where :meth:`WeightStatistics.reduce` runs: None (in process) or a function with the signature of
-:meth:`WeightStatistics.from_samples` (:func:`lpvff.distributed.reduction_on` sets it)."""
+:meth:`WeightStatistics.from_samples` (:func:`lpvff.gp.distributed.reduction_on` sets it)."""
 
 
 class WeightStatistics:
@@ -78,7 +78,7 @@ class WeightStatistics:
     ill-conditioned feature matrices of nearly noise-free records.  :meth:`subset` gives the statistics of a subset of the columns without the data.
 
     ``layout`` names the columns: ``(term, basis, slice)`` triples (``basis`` a
-    :class:`~lpvff.basis.HilbertBasis` or None for a single column), and ``sum_squares`` holds
+    :class:`~lpvff.gp.basis.HilbertBasis` or None for a single column), and ``sum_squares`` holds
     ``sum phi_i^2`` of each term's regressor and ``sum w^2`` (key ``"w"``), which the estimator
     uses for its internal normalisation; ``rho_range`` is the range of the scheduling variable seen.
     """
@@ -205,7 +205,7 @@ class WeightStatistics:
 
     @classmethod
     def reduce(cls, rho, regressors: dict, w, bases: dict, chunk: int = 4096) -> "WeightStatistics":
-        """:meth:`from_samples`, or on the cluster that :mod:`lpvff.distributed` installed as the
+        """:meth:`from_samples`, or on the cluster that :mod:`lpvff.gp.distributed` installed as the
         reducer (the same statistics to round-off: the blocks merge in another order)."""
         if REDUCER is not None:
             return REDUCER(rho, regressors, w, bases, chunk)
@@ -250,9 +250,9 @@ def basis_for(rho, kernel, accuracy: float = 1.0):
 
     A stationary kernel (SE) gets a reduced-rank basis: a Hilbert basis on an interval for one
     scheduling variable, a tensor basis on a box (one length scale per dimension) for several.  A
-    finite-rank kernel gets its own features, exactly: :class:`~lpvff.basis.TrigBasis` for the trig
-    kernel, :class:`~lpvff.basis.ConstantBasis` for a constant part of a sum; a sum of kernels the
-    parts' bases side by side (:class:`~lpvff.basis.SumBasis`).
+    finite-rank kernel gets its own features, exactly: :class:`~lpvff.gp.basis.TrigBasis` for the trig
+    kernel, :class:`~lpvff.gp.basis.ConstantBasis` for a constant part of a sum; a sum of kernels the
+    parts' bases side by side (:class:`~lpvff.gp.basis.SumBasis`).
     """
     rho = np.asarray(rho, dtype=float)
     dim = 1 if rho.ndim == 1 else int(rho.shape[1])
@@ -363,7 +363,7 @@ class KernelEstimator:
 
     Parameters
     ----------
-    kernels : mapping term name -> :class:`~lpvff.kernels.Kernel` (in normalised units:
+    kernels : mapping term name -> :class:`~lpvff.gp.kernels.Kernel` (in normalised units:
         the prior of ``theta_i * rms(phi_i) / rms(w)``); length scales are in units of rho.
     noise_variance : initial noise variance, normalised (fraction of ``mean(w^2)``).
     solver : ``"exact"`` or ``"scalable"``.
@@ -375,7 +375,7 @@ class KernelEstimator:
     operator : optional linear map ``A`` of ``(N, k)`` arrays to ``(K, k)`` arrays, applied to
         ``w`` and to every weight-space feature column ``phi_i(t) b_j(rho(t))`` before fitting:
         the model fitted is then ``A w = A H a + A e`` exactly, with ``A e`` white (for example
-        the whitened instrumental-variable equations of :mod:`lpvff.iv`).  The features must be
+        the whitened instrumental-variable equations of :mod:`lpvff.identification.iv`).  The features must be
         in weight space: ``solver="scalable"`` or constant kernels only.
     """
 
@@ -763,7 +763,7 @@ class KernelEstimator:
 
         ``R`` is an R factor of ``[phi_1 ... phi_P | w] = Q R``, or a column subset of one (columns in the
         order of ``kernels``, ``w`` last; at most ``P + 1`` rows), ``n`` the number of samples. Every term
-        must have a :class:`~lpvff.kernels.ConstantKernel`; the sums of squares are the column norms of ``R``.
+        must have a :class:`~lpvff.gp.kernels.ConstantKernel`; the sums of squares are the column norms of ``R``.
         """
         R = np.asarray(R, dtype=float)
         names = list(self.kernels)
@@ -982,7 +982,7 @@ class KernelEstimator:
         return float(self.log_marginal_likelihood_value_ - self.N_ * np.log(self.w_scale_))
 
     def parameter_function(self, name: str) -> ParameterFunction:
-        """The posterior mean of ``theta_name`` as a :class:`~lpvff.functions.ParameterFunction`.
+        """The posterior mean of ``theta_name`` as a :class:`~lpvff.gp.functions.ParameterFunction`.
 
         Constant kernels give a constant, weight-space terms their basis weights, function-space
         terms (exact solver) the representer ``sum_n c_n k(rho, rho_n)``; all in physical units,
@@ -1036,7 +1036,7 @@ class LengthScaleMixture:
         return sum(wk * m for wk, m in parts) / sum(wk for wk, _ in parts)
 
     def parameter_function(self, name: str) -> ParameterFunction:
-        """The mixture's posterior mean of ``theta_name`` (a :class:`~lpvff.functions.Mixture`)."""
+        """The mixture's posterior mean of ``theta_name`` (a :class:`~lpvff.gp.functions.Mixture`)."""
         active = self._active()
         return functions.mixture([wk for wk, _ in active], [c.parameter_function(name) for _, c in active])
 

@@ -35,7 +35,7 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.io
 
-from lpvff.dataio import save_record
+from lpvff.data.io import save_record
 from lpvff.errors import DataError
 
 __all__ = ["ATTRIBUTION", "GEAR_RATIOS", "RobotRun", "load_run", "motion_interval",

@@ -255,7 +255,7 @@ def _orders(derivative, d: int) -> tuple:
 
 @dataclass(frozen=True)
 class TrigBasis:
-    """The features of the trig kernel (:class:`~lpvff.kernels.TrigKernel`): all products over the
+    """The features of the trig kernel (:class:`~lpvff.gp.kernels.TrigKernel`): all products over the
     ``dim`` dimensions of ``1, cos(k x_j), sin(k x_j)``, ``k = 1..order``; ``(2 order + 1)^dim`` of them.
 
     Column m is the product of the 1-D factors ``codes[m, j]``: code 0 is the constant, ``2k - 1``

@@ -1,15 +1,15 @@
 """The feedforwards of Section 5.2 -- LTI (21), static LPV (22), dynamic LPV (23)-(24) -- from a model.
 
-Every feedforward here is a :class:`lpvff.model.FeedforwardModel` applied three ways
-(:meth:`~lpvff.model.FeedforwardModel.for_simulation`): ``dynamic`` applies eq. (8b) exactly,
+Every feedforward here is a :class:`lpvff.model.spec.FeedforwardModel` applied three ways
+(:meth:`~lpvff.model.spec.FeedforwardModel.for_simulation`): ``dynamic`` applies eq. (8b) exactly,
 ``u_ff = d^n/dt^n w_ff`` with theta', theta'' in rho (the dynamic LPV feedforward, eqs. 23-24);
 ``static`` keeps only ``theta_i(rho) psi_i^(n) r`` (eq. 22); ``lti`` also freezes rho at ``rho_bar``
 (eq. 21).  :func:`plant_model` is the paper's model with a plant's true parameters.
 """
 from __future__ import annotations
 
-from .functions import Analytic, ParameterFunction, constant
-from .model import FeedforwardModel, ModelSpec, Term
+from lpvff.gp.functions import Analytic, ParameterFunction, constant
+from lpvff.model.spec import FeedforwardModel, ModelSpec, Term
 
 ORDER_NAMES = {-1: "velocity", 0: "acceleration", 1: "jerk", 2: "snap"}
 """Name of each w-domain term by the force-domain derivative it produces (order + 2)."""

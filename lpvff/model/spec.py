@@ -10,7 +10,7 @@ derivative of ``w_ff`` (eq. 8b, n = ``integrations``, 2 for the paper's plant):
     d/dt theta = grad theta . rho',   d2/dt2 theta = rho'^T (Hess theta) rho' + grad theta . rho''.
 
 so the force needs theta, its gradient and Hessian in rho (exact, from
-:class:`lpvff.functions.ParameterFunction`) and the derivatives of the regressor ``s``; nothing
+:class:`lpvff.gp.functions.ParameterFunction`) and the derivatives of the regressor ``s``; nothing
 of theta is differentiated numerically.  The *static* LPV feedforward keeps only the ``j = 0``
 term, the LTI one also freezes rho.
 
@@ -26,7 +26,7 @@ cos of 2 pi x / ``period`` (two parameters), ``viscous_positive`` dx/dt where it
 direction-dependent), ``legendre`` P_k((x - center)/scale), k = 1..degree (a smooth
 position-dependent force).  Kernels: ``constant``, ``se`` (squared exponential in rho, one length
 scale per dimension), ``trig`` (a finite Fourier basis in the angles rho, ``order`` K, default 2;
-``trig_prior`` ``product``, ``orders`` or ``features``: :class:`lpvff.kernels.TrigKernel`), a list of
+``trig_prior`` ``product``, ``orders`` or ``features``: :class:`lpvff.gp.kernels.TrigKernel`), a list of
 these (a sum: one function of each kind, tuned together) and ``polynomial`` (``degree``, ``center``, ``scale``: a polynomial in
 ``(rho - center) / scale``, which ``diagnose`` fits for its snap candidate; ``identify`` fits the
 other two).  A top-level ``delay`` [s] evaluates every regressor at ``t + delay``;
@@ -43,10 +43,11 @@ from typing import Mapping
 import numpy as np
 from scipy.interpolate import CubicSpline
 
-from . import functions, signals
-from .errors import LpvffError
-from .functions import ParameterFunction
-from .kernels import MAX_TRIG_ORDER
+from lpvff import signals
+from lpvff.gp import functions
+from lpvff.errors import LpvffError
+from lpvff.gp.functions import ParameterFunction
+from lpvff.gp.kernels import MAX_TRIG_ORDER
 
 DERIVATIVES = {"integral": -1, "position": 0, "velocity": 1, "acceleration": 2}
 """Regressors that are derivatives of x (order -1 is the integral)."""
@@ -65,7 +66,7 @@ FRICTION = ("coulomb", "coulomb_positive", "viscous_positive")
 TERM_KEYS = {"name", "regressor", "kernel", "period", "smoothing", "degree", "center", "scale", "order",
              "trig_prior", "where", "over", "role", "frequency"}
 TRIG_PRIORS = ("product", "orders", "features")
-"""Priors of the trig kernel's weights (:class:`lpvff.kernels.TrigKernel`): one variance per order and
+"""Priors of the trig kernel's weights (:class:`lpvff.gp.kernels.TrigKernel`): one variance per order and
 dimension, per combination of orders, or per feature."""
 MODEL_FORMAT = "lpvff-model"
 MODEL_VERSION = 1
@@ -564,7 +565,7 @@ class FeedforwardModel:
 
     ``u_ff = d^n/dt^n sum_i theta_i(rho) psi_i r`` exactly (module docstring).  ``force`` gives the
     force of every term on a :class:`Reference`; ``for_simulation`` an object with ``force(R, P)``
-    for :func:`lpvff.simulation.simulate`; ``to_dict``/:func:`load_model` the model file.
+    for :func:`lpvff.systems.simulation.simulate`; ``to_dict``/:func:`load_model` the model file.
     """
 
     spec: ModelSpec

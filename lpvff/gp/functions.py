@@ -20,9 +20,9 @@ from typing import Sequence
 
 import numpy as np
 
-from .basis import ConstantBasis, HilbertBasis, SumBasis, TensorHilbertBasis, TrigBasis
-from .errors import LpvffError
-from .kernels import MAX_TRIG_FEATURES, MAX_TRIG_ORDER, ConstantKernel, SquaredExponential, SumKernel, TrigKernel
+from lpvff.gp.basis import ConstantBasis, HilbertBasis, SumBasis, TensorHilbertBasis, TrigBasis
+from lpvff.errors import LpvffError
+from lpvff.gp.kernels import MAX_TRIG_FEATURES, MAX_TRIG_ORDER, ConstantKernel, SquaredExponential, SumKernel, TrigKernel
 
 MAX_ARRAY = 2_000_000
 """Largest array a model file may hold (numbers); a larger one is refused, not allocated."""

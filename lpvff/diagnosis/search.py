@@ -7,18 +7,18 @@
 whose baseline is the paper's structure ``u = theta_v y' + theta_a y''`` with constant
 parameters. Candidate effects add regressor columns (or, for the delay, shift all of them in
 time). Every model is fitted, and scored, by the one estimator of the package,
-:class:`lpvff.estimator.KernelEstimator`, with a :class:`~lpvff.kernels.ConstantKernel` per
+:class:`lpvff.gp.estimator.KernelEstimator`, with a :class:`~lpvff.gp.kernels.ConstantKernel` per
 column: each parameter has a Gaussian prior whose variance, like the noise variance, is tuned
 by type-II maximum likelihood, the parameters are the posterior means, and the score of a
 model is its log marginal likelihood in physical units
-(:meth:`~lpvff.estimator.KernelEstimator.log_marginal_likelihood_physical`; models with
+(:meth:`~lpvff.gp.estimator.KernelEstimator.log_marginal_likelihood_physical`; models with
 different columns for the same target on the same samples are comparable).
 
 The evidence of a candidate comes from weight statistics, not from a refit on the samples: at
 every step one QR factorisation of all fixed candidate columns and the target on the evidence
 data gives ``R``; the R factor of any subset S of the columns with the target is the R factor
 of ``R[:, S + target]`` (``||w - H_S a||^2 = ||z - R_S a||^2 + r0``), and
-:meth:`~lpvff.estimator.KernelEstimator.fit_r_factor` takes it from there.
+:meth:`~lpvff.gp.estimator.KernelEstimator.fit_r_factor` takes it from there.
 
 Preprocessing (the inverse-model identification recipe of the EMPS benchmark):
 
@@ -94,13 +94,13 @@ import numpy as np
 from scipy import linalg, optimize, signal
 from scipy.interpolate import CubicSpline
 
-from lpvff.dataio import Record
+from lpvff.data.io import Record
 from lpvff.errors import DataError, LpvffError
-from lpvff.estimator import KernelEstimator
-from lpvff.functions import Polynomial, constant
-from lpvff.kernels import ConstantKernel
-from lpvff.identification import identify
-from lpvff.model import FeedforwardModel, ModelSpec, Reference, Term
+from lpvff.gp.estimator import KernelEstimator
+from lpvff.gp.functions import Polynomial, constant
+from lpvff.gp.kernels import ConstantKernel
+from lpvff.identification.identify import identify
+from lpvff.model.spec import FeedforwardModel, ModelSpec, Reference, Term
 
 __all__ = [
     "diagnose", "DiagnosisResult", "Model", "evidence", "filtered_columns", "refit", "evaluate",
@@ -190,7 +190,7 @@ def _r_of(X: np.ndarray, u: np.ndarray) -> np.ndarray:
 
 def evidence(X, u, names=None, return_estimator: bool = False):
     """Log marginal likelihood [nats, physical units of ``u``] of ``u = X theta + e`` by
-    :class:`~lpvff.estimator.KernelEstimator` with a constant kernel per column (prior
+    :class:`~lpvff.gp.estimator.KernelEstimator` with a constant kernel per column (prior
     variances and noise variance tuned by type-II maximum likelihood)."""
     X = np.asarray(X, dtype=float)
     names = list(names) if names is not None else [f"c{j}" for j in range(X.shape[1])]
@@ -401,7 +401,7 @@ class Model:
         return spec
 
     def feedforward_model(self, rho_range) -> FeedforwardModel:
-        """This model as a :class:`lpvff.model.FeedforwardModel` (what ``diagnose --json`` writes as a
+        """This model as a :class:`lpvff.model.spec.FeedforwardModel` (what ``diagnose --json`` writes as a
         model file): every parameter constant, except the snap candidate's quadratic in the position."""
         spec = ModelSpec.from_dict(self.spec(), "diagnosis")
         theta = dict(zip(self.names, (float(v) for v in self.theta)))
@@ -418,7 +418,7 @@ class Model:
 
 
 class ModelFeedforward:
-    """Feedforward object for :func:`lpvff.simulation.simulate` (``.force(R, P)``)."""
+    """Feedforward object for :func:`lpvff.systems.simulation.simulate` (``.force(R, P)``)."""
 
     def __init__(self, model: Model, name: str = ""):
         self.model = model
@@ -913,7 +913,7 @@ class DiagnosisResult:
         return self.final.term_parameters()
 
     def model(self) -> FeedforwardModel:
-        """The final model as a :class:`lpvff.model.FeedforwardModel` (``lpvff.load_model`` reads it back)."""
+        """The final model as a :class:`lpvff.model.spec.FeedforwardModel` (``lpvff.load_model`` reads it back)."""
         return self.final.feedforward_model(self.rho_range)
 
     def to_dict(self) -> dict:
@@ -942,7 +942,7 @@ class DiagnosisResult:
         return out
 
     def simulation_feedforwards(self):
-        """(before, after) objects with ``.force(R, P)`` for :func:`lpvff.simulation.simulate`."""
+        """(before, after) objects with ``.force(R, P)`` for :func:`lpvff.systems.simulation.simulate`."""
         return ModelFeedforward(self.baseline, "baseline"), ModelFeedforward(self.final, "diagnosed")
 
     def feedforward(self, reference: Record):
@@ -1185,7 +1185,7 @@ SPEC_COGGING_LINES = 3
 class SpecDiagnosis:
     """Outcome of :func:`diagnose_spec`: the declared baseline, the terms added, the final model."""
 
-    baseline: object                 # lpvff.identification.Identification of the declared spec
+    baseline: object                 # lpvff.identification.identify.Identification of the declared spec
     final: object                    # ... of the spec with the added terms
     steps: tuple
     before: dict
@@ -1260,7 +1260,7 @@ def diagnose_spec(record: Record, spec: ModelSpec, validation: Record | None = N
                   threshold: float = THRESHOLD, max_steps: int = 3, method: str = "raw") -> SpecDiagnosis:
     """Extend a declared model by the effects its evidence supports (``diagnose --model SPEC``).
 
-    The baseline is ``spec`` fitted by :func:`lpvff.identification.identify` (every sample,
+    The baseline is ``spec`` fitted by :func:`lpvff.identification.identify.identify` (every sample,
     ``method``, the spec's noise model held fixed for every candidate, so that the evidences are of
     the same data).  Candidates are terms: ``coulomb`` and ``offset`` (when the spec has none) and
     ``cogging`` at the :data:`SPEC_COGGING_LINES` strongest periods of the residual against position.

@@ -1,11 +1,11 @@
 """The block reduction of the scalable solver on ``dask.distributed``: ``identify --workers N`` and
 ``identify --scheduler ADDRESS``.
 
-A weight-space fit needs of the data only their :class:`~lpvff.estimator.WeightStatistics` (the
+A weight-space fit needs of the data only their :class:`~lpvff.gp.estimator.WeightStatistics` (the
 triangular factor of ``[H | w]``, the sums of squares and the rho range). Disjoint rows reduce
-independently, and :meth:`~lpvff.estimator.WeightStatistics.merge` combines two reductions in any
+independently, and :meth:`~lpvff.gp.estimator.WeightStatistics.merge` combines two reductions in any
 order. :func:`reduction_on` installs a reducer that cuts the rows into parts, reduces each part on a
-worker (:meth:`~lpvff.estimator.WeightStatistics.from_samples`), and merges the parts on the
+worker (:meth:`~lpvff.gp.estimator.WeightStatistics.from_samples`), and merges the parts on the
 workers in the order of the in-process reduction's binary counter; the estimator's hyperparameter
 search then runs in this process on the merged statistics, which are a few hundred numbers
 squared. The statistics equal the in-process ones bit for bit (:func:`reduce_on`).
@@ -23,9 +23,9 @@ from contextlib import contextmanager
 
 import numpy as np
 
-from . import estimator
-from .errors import LpvffError
-from .estimator import WeightStatistics
+from lpvff.gp import estimator
+from lpvff.errors import LpvffError
+from lpvff.gp.estimator import WeightStatistics
 
 __all__ = ["reduction_on", "reduce_on", "MIN_PART_ROWS"]
 

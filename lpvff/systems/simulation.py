@@ -25,8 +25,8 @@ from typing import Callable
 
 import numpy as np
 
-from .controller import LeadController
-from .plant import TwoMassSpringDamper
+from lpvff.systems.controller import LeadController
+from lpvff.systems.plant import TwoMassSpringDamper
 
 
 @dataclass(frozen=True)
@@ -74,8 +74,8 @@ def simulate(trajectory, feedforward=None, *, plant: TwoMassSpringDamper | None 
 
     Parameters
     ----------
-    trajectory : :class:`lpvff.trajectory.Trajectory`; breaks must lie on the sample grid.
-    feedforward : object with ``force(R, P)`` (see :mod:`lpvff.feedforward`) or None.
+    trajectory : :class:`lpvff.systems.trajectory.Trajectory`; breaks must lie on the sample grid.
+    feedforward : object with ``force(R, P)`` (see :mod:`lpvff.model.paper`) or None.
     plant, controller : defaults are the paper's plant and the book's lead controller.
     Ts : sample time of the record [s].
     substeps : RK4 steps per sample.

@@ -1,7 +1,7 @@
 """Faults that real test rigs put into records: found, named, and repaired, split or refused.
 
-:func:`screen` looks at a loaded :class:`~lpvff.dataio.Record` (which already
-passed the file checks of :mod:`lpvff.dataio`) and decides per fault class what
+:func:`screen` looks at a loaded :class:`~lpvff.data.io.Record` (which already
+passed the file checks of :mod:`lpvff.data.io`) and decides per fault class what
 a careful engineer would do:
 
 ``time_unit`` (refused)
@@ -51,7 +51,7 @@ a careful engineer would do:
     ``u`` or ``y`` on a grid of step q (a DAC, an encoder's resolution), with its
     rounding noise q / sqrt(12); a force quantised more coarsely than
     :data:`COARSE_DAC` of its range is warned about (its rounding noise can hide
-    small force terms such as the snap term's). (:mod:`lpvff.dataio` no longer mistakes the flat top of
+    small force terms such as the snap term's). (:mod:`lpvff.data.io` no longer mistakes the flat top of
     a quantised smooth peak for saturation.)
 ``drift`` (warned)
     ``y`` moving linearly while the reference rests at the start of an
@@ -69,7 +69,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from lpvff.dataio import BLOCK, EXPERIMENT, Record, quantisation_step
+from lpvff.data.io import BLOCK, EXPERIMENT, Record, quantisation_step
 from lpvff.errors import DataError
 
 __all__ = ["Finding", "FaultReport", "screen", "find_glitches_and_joins", "FAULTS", "ACTIONS",

@@ -27,13 +27,13 @@ from collections.abc import Callable, Mapping, Sequence
 import numpy as np
 
 from lpvff import __version__
-from lpvff.dataio import (Record, check_json_depth, check_output_path, check_rho_spread, load_record,
+from lpvff.data.io import (Record, check_json_depth, check_output_path, check_rho_spread, load_record,
                           load_reference)
 from lpvff.errors import DataError, LpvffError
-from lpvff.faults import screen
-from lpvff.identification import identify_record
-from lpvff.model import ModelSpec, Reference, load_model
-from lpvff.progress import Progress
+from lpvff.data.faults import screen
+from lpvff.identification.identify import identify_record
+from lpvff.model.spec import ModelSpec, Reference, load_model
+from lpvff.cli.progress import Progress
 from lpvff.signals import lowpass
 
 EXIT_OK = 0
@@ -324,7 +324,7 @@ def _fmt_params(params) -> str:
 def cmd_benchmark(args) -> int:
     outputs = _Outputs()
     json_path = outputs.declare("--json", args.json)
-    from lpvff.benchmark import run_benchmark
+    from lpvff.studies.benchmark import run_benchmark
 
     progress = Progress(quiet=args.quiet)
     with progress.stage("benchmark: simulate, identify, three closed loops"):
@@ -398,7 +398,7 @@ def cmd_identify(args) -> int:
     check_rho_spread(record, "identify")
     cluster = contextlib.nullcontext()
     if args.workers is not None or args.scheduler is not None:
-        from lpvff.distributed import reduction_on
+        from lpvff.gp.distributed import reduction_on
 
         cluster = reduction_on(args.workers, args.scheduler)
     with cluster, progress.stage(f"identifying ({record.n} samples, {len(spec.columns)} parameters)"):
@@ -422,7 +422,7 @@ def cmd_identify(args) -> int:
         if json_path:
             outputs.stage_text(json_path, text)
         if plot_path:
-            from lpvff.plotting import identification_figure
+            from lpvff.studies.plotting import identification_figure
 
             fig = identification_figure(ident)
             outputs.stage_with(plot_path, lambda p: fig.savefig(p, dpi=110, format="png"))
@@ -618,7 +618,7 @@ def cmd_diagnose(args) -> int:
     else:
         reference = Record(t=record.t, r=record.r, rho=record.rho, u=None, y=None, source=record.source)
 
-    from lpvff.diagnosis import diagnose, diagnose_spec
+    from lpvff.diagnosis.search import diagnose, diagnose_spec
 
     if args.model and plot_path:
         raise DataError("--plot draws the diagnosis of the paper's model; with --model use identify --plot on the result")

@@ -3,8 +3,8 @@
 The regressor ``d2y/dt2`` of the snap parameter is a second derivative of the measured position:
 white position noise of standard deviation ``sigma`` becomes noise of ``sqrt(6) sigma / Ts^2`` in
 the regressor (Remark 7), and in closed loop the same noise reaches the force through the
-controller (Remark 8).  The identifiers that handle it are in :mod:`lpvff.identification`
-(``method="lowpass"``, the default, and ``"filtered_output"``) and :mod:`lpvff.iv`; this module
+controller (Remark 8).  The identifiers that handle it are in :mod:`lpvff.identification.identify`
+(``method="lowpass"``, the default, and ``"filtered_output"``) and :mod:`lpvff.identification.iv`; this module
 repeats the benchmark's identification over noise realisations and summarises what they do:
 
 :class:`IdentificationExperiment`  a reference that excites theta_snap over the whole rho range;
@@ -21,13 +21,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .benchmark import BenchmarkSettings
-from .errors import DataError
-from .identification import identify
-from .iv import identify_iv
-from .plant import TwoMassSpringDamper
-from .simulation import simulate
-from .trajectory import Bounds, multi_move
+from lpvff.studies.benchmark import BenchmarkSettings
+from lpvff.errors import DataError
+from lpvff.identification.identify import identify
+from lpvff.identification.iv import identify_iv
+from lpvff.systems.plant import TwoMassSpringDamper
+from lpvff.systems.simulation import simulate
+from lpvff.systems.trajectory import Bounds, multi_move
 
 
 # -------------------------------------------------------- where a bias comes from
@@ -77,7 +77,7 @@ METHODS = {
     "lowpass": "same low-pass on w and y, decimated to the cutoff (recommended)",
     "lowpass_full": "same low-pass on w and y, all samples kept (no decimation)",
     "lowpass_plugin": "'lowpass' with the most likely snap length scale plugged in (not integrated out)",
-    "iv": "instrumental variables from the reference, raw y, whitened equations (lpvff.iv)",
+    "iv": "instrumental variables from the reference, raw y, whitened equations (lpvff.identification.iv)",
     "averaged": "10 repeated periods averaged, then 'lowpass'",
 }
 PERIODS = 10
@@ -201,7 +201,7 @@ def noise_study(sigmas=(1e-8, 1e-7, 1e-6), realisations: int = 20, methods=tuple
     The ``averaged`` method uses the same records in groups of :data:`PERIODS`
     (``realisations // PERIODS`` fits).  ``n_restarts`` is passed to the estimator
     (0: start only from the default hyperparameters).  ``settings`` is the experiment:
-    the benchmark's single move (:class:`lpvff.benchmark.BenchmarkSettings`, default) or an
+    the benchmark's single move (:class:`lpvff.studies.benchmark.BenchmarkSettings`, default) or an
     :class:`IdentificationExperiment`.  Each fit also stores :func:`prior_bias`.
     """
     rho = np.linspace(0.25, 0.75, 51) if rho is None else np.asarray(rho, dtype=float)

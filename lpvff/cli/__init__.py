@@ -1,0 +1,4 @@
+"""The command line (python -m lpvff) and its progress line.
+
+Modules: main, progress.
+"""
