@@ -190,9 +190,9 @@ def identify(folder, block: int = 2**20, subsample: int = 200000, accuracy: floa
     warm.fit(keep["rho"], {k: keep[k] for k in ("velocity", "acceleration", "snap")}, keep["w"])
     t_pass1 = time.perf_counter() - t0
     print(f"pass 1 (subsample of {keep['w'].size}): {t_pass1:.1f} s, snap length scale "
-          f"{warm.kernels['snap'].length_scale:.3g}", file=sys.stderr, flush=True)
+          f"{warm.kernels_['snap'].length_scale:.3g}", file=sys.stderr, flush=True)
     # pass 2: statistics of every sample with the subsample's basis, then tune on them
-    start, basis, passes = dict(warm.kernels), warm._block("snap").basis, 1
+    start, basis, passes = dict(warm.kernels_), warm._block("snap").basis, 1
     for _ in range(3):
         bases = {name: (None if isinstance(k, ConstantKernel) else basis) for name, k in kernels.items()}
         st = None
@@ -201,13 +201,13 @@ def identify(folder, block: int = 2**20, subsample: int = 200000, accuracy: floa
             st = part if st is None else _add(st, part)
         passes += 1
         # start from the subsample's tuning (its variances are in the subsample's units: close)
-        est = KernelEstimator(dict(start), solver="scalable", noise_variance=warm.noise_variance,
+        est = KernelEstimator(dict(start), solver="scalable", noise_variance=warm.noise_variance_,
                               accuracy=accuracy).fit_statistics(st)
         if est.basis_note_ is None:
             break
-        start = dict(est.kernels)
-        basis = HilbertBasis.for_data(rr, est.kernels["snap"].length_scale, accuracy=accuracy)
-        print(f"  basis refitted for length scale {est.kernels['snap'].length_scale:.3g}", file=sys.stderr)
+        start = dict(est.kernels_)
+        basis = HilbertBasis.for_data(rr, est.kernels_["snap"].length_scale, accuracy=accuracy)
+        print(f"  basis refitted for length scale {est.kernels_['snap'].length_scale:.3g}", file=sys.stderr)
     wall = time.perf_counter() - t0
     grid = np.linspace(lo, hi, 101)
     truth = TwoMassSpringDamper().theta_snap(grid)

@@ -415,7 +415,7 @@ def compare_solvers(n: int = 2000, accuracies=(1.0, 2.0)) -> dict:
     grid = np.linspace(d["rho"].min(), d["rho"].max(), 201)
 
     def fixed(solver, accuracy=1.0):
-        return KernelEstimator(dict(tuned.kernels), noise_variance=tuned.noise_variance, solver=solver,
+        return KernelEstimator(dict(tuned.kernels_), noise_variance=tuned.noise_variance_, solver=solver,
                                optimize=False, accuracy=accuracy).fit(d["rho"], reg, w)
 
     ex = fixed("exact")

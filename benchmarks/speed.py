@@ -201,7 +201,7 @@ def sklearn_ratio(n_full: int = 100000, budget: float = 60.0, memory: float = 2e
             # same hyperparameters for both: tuned by the scalable solver on the subsample
             ours, t_ours, l1 = timed(KernelEstimator(dict(ks), solver="scalable", noise_variance=1e-6).fit, r_, g_, w_)
             X = np.column_stack([r_] + [g_[b.name] / b.scale for b in ours.blocks])
-            kern = _sklearn_kernel(ours) + WhiteKernel(ours.noise_variance, "fixed")
+            kern = _sklearn_kernel(ours) + WhiteKernel(ours.noise_variance_, "fixed")
             gpr = GaussianProcessRegressor(kern, alpha=0.0, optimizer=None, normalize_y=False)
             try:
                 _, t_sk, l2 = timed(gpr.fit, X, w_ / ours.w_scale_)
@@ -210,7 +210,7 @@ def sklearn_ratio(n_full: int = 100000, budget: float = 60.0, memory: float = 2e
                 break
             sb = ours._block("snap")
             theta_sk = sb.kernel(rho_grid, r_) @ (X[:, 1 + ours.blocks.index(sb)] * gpr.alpha_) * ours.w_scale_ / sb.scale
-            fixed = KernelEstimator(dict(ours.kernels), solver="exact", noise_variance=ours.noise_variance,
+            fixed = KernelEstimator(dict(ours.kernels_), solver="exact", noise_variance=ours.noise_variance_,
                                     optimize=False).fit(r_, g_, w_)
             rows.append(dict(n=int(r_.size), sklearn_fit_seconds=t_sk, ours_tuned_seconds=t_ours, load=max(l1, l2),
                              theta_snap_vs_exact=_max_rel(theta_sk, fixed.predict("snap", rho_grid)),

@@ -109,3 +109,31 @@ def test_unexcited_regressor_is_a_clear_error():
     reg["s"] = np.zeros_like(w)
     with pytest.raises(ValueError, match="identically zero"):
         KernelEstimator(kernels()).fit(rho, reg, w)
+
+
+@pytest.mark.parametrize("solver", ["exact", "scalable"])
+def test_fit_leaves_its_arguments_alone_and_stores_what_it_learned(solver):
+    """scikit-learn's convention: fit never rewrites kernels or noise_variance; the tuned ones are
+    kernels_ and noise_variance_; a second fit starts from the constructor again (same optimum),
+    with warm_start from the last fit's."""
+    rho, reg, w, _ = problem()
+    ks = kernels()
+    est = KernelEstimator(ks, noise_variance=1e-2, solver=solver, n_restarts=0)
+    est.fit(rho, reg, w)
+    assert est.kernels is ks and est.noise_variance == 1e-2
+    assert np.array_equal(est.kernels["s"].theta, SquaredExponential(0.5, 0.2).theta)
+    tuned = np.concatenate([k.theta for k in est.kernels_.values()])
+    assert not np.allclose(tuned, np.concatenate([k.theta for k in ks.values()]))
+    assert est.noise_variance_ != 1e-2
+    # the tuned hyperparameters are what the posterior and hyperparameters() use
+    assert est.log_marginal_likelihood_value_ == pytest.approx(est.log_marginal_likelihood(est._theta()))
+    first = est.log_marginal_likelihood_value_
+    est.fit(rho, reg, w)
+    assert est.log_marginal_likelihood_value_ == pytest.approx(first, abs=1e-8)
+    # warm start: the search starts at the last optimum, so it cannot end lower than it
+    warm = KernelEstimator(kernels(), noise_variance=1e-2, solver=solver, n_restarts=0,
+                           warm_start=True).fit(rho, reg, w)
+    before = warm.kernels_
+    warm.fit(rho, reg, w)
+    assert warm.log_marginal_likelihood_value_ >= first - 1e-6
+    assert warm.kernels_ is not before

@@ -204,11 +204,11 @@ def test_length_scale_mixture():
     m = identify(d.t, d.u[0], d.y[0], d.rho, n_restarts=0)
     mix = m.mixture
     assert mix.weights.sum() == pytest.approx(1.0) and np.all(mix.weights >= 0)
-    lo, hi = m.estimator.kernels["snap"].length_scale_bounds
+    lo, hi = m.estimator.kernels_["snap"].length_scale_bounds
     assert mix.length_scales[0] == pytest.approx(lo) and mix.length_scales[-1] == pytest.approx(hi)
     # the most likely grid point sits next to the marginal-likelihood optimum
     best = mix.length_scales[np.argmax(mix.weights)]
-    assert abs(np.log(best / m.estimator.kernels["snap"].length_scale)) < np.log(hi / lo) / (mix.weights.size - 1)
+    assert abs(np.log(best / m.estimator.kernels_["snap"].length_scale)) < np.log(hi / lo) / (mix.weights.size - 1)
     # law of total variance: the mixture's variance is at least the weighted variance of its parts
     mu, sd = m.theta("snap", RHO, return_std=True)
     parts = [c.predict("snap", RHO, return_std=True) for c in mix.components]

@@ -44,7 +44,7 @@ def tuned(record3000):
     """Hyperparameters tuned once (by the cheap scalable solver) on the N = 3000 record."""
     d, reg, w = record3000
     est = KernelEstimator(default_kernels(d["rho"]), solver="scalable", noise_variance=1e-6).fit(d["rho"], reg, w)
-    return est.kernels, est.noise_variance
+    return est.kernels_, est.noise_variance_
 
 
 # Basis size for the 0.1 % agreement: the estimator's default (accuracy 1, here M = 8) leaves a

@@ -56,8 +56,8 @@ def test_fit_from_statistics_equals_fit_on_samples(optimize):
                                  n_restarts=0).fit(rho, reg, w)
     # the statistics of the raw features, in blocks of another size than the estimator's
     st = _stats_for(on_samples, rho, reg, w, chunk=777)
-    start = kernels() if optimize else dict(on_samples.kernels)
-    from_stats = KernelEstimator(start, noise_variance=1e-2 if optimize else on_samples.noise_variance,
+    start = kernels() if optimize else dict(on_samples.kernels_)
+    from_stats = KernelEstimator(start, noise_variance=1e-2 if optimize else on_samples.noise_variance_,
                                  solver="scalable", optimize=optimize, n_restarts=0).fit_statistics(st)
     # the same likelihood surface and gradient everywhere (not only at the optimum) ...
     rng = np.random.default_rng(2)

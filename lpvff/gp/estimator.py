@@ -372,11 +372,17 @@ class KernelEstimator:
     accuracy : scales the number of basis functions of the scalable solver.
     polish_iterations : L-BFGS-B iterations of the exact solver on its own likelihood after
         the reduced-rank warm start (each costs O(N^3)).
+    warm_start : when True, a second :meth:`fit` starts its hyperparameter search from the last
+        fit's ``kernels_`` and ``noise_variance_`` instead of the constructor's.
     operator : optional linear map ``A`` of ``(N, k)`` arrays to ``(K, k)`` arrays, applied to
         ``w`` and to every weight-space feature column ``phi_i(t) b_j(rho(t))`` before fitting:
         the model fitted is then ``A w = A H a + A e`` exactly, with ``A e`` white (for example
         the whitened instrumental-variable equations of :mod:`lpvff.identification.iv`).  The features must be
         in weight space: ``solver="scalable"`` or constant kernels only.
+
+    Fitting never changes these arguments (scikit-learn's convention): what a fit learns is in
+    attributes with a trailing underscore, ``kernels_`` and ``noise_variance_`` (the tuned
+    hyperparameters), ``log_marginal_likelihood_value_``, the posterior and the data's scales.
     """
 
     kernels: dict
@@ -389,6 +395,7 @@ class KernelEstimator:
     accuracy: float = 2.0
     polish_iterations: int = 10
     operator: object = None
+    warm_start: bool = False
     # fitted state
     blocks: list = field(default_factory=list, init=False, repr=False)
 
@@ -399,7 +406,15 @@ class KernelEstimator:
             raise ValueError("at least one term is needed")
 
     # ----------------------------------------------------------------- set-up
+    def _start(self):
+        """Kernels and noise variance a fit starts from: the constructor's, or (``warm_start``) the last fit's."""
+        if self.warm_start and hasattr(self, "kernels_"):
+            return dict(self.kernels_), float(self.noise_variance_)
+        return dict(self.kernels), float(self.noise_variance)
+
     def _setup(self, rho, regressors, w):
+        start, self.noise_variance_ = self._start()
+        self.kernels_ = start
         rho = np.asarray(rho, dtype=float)
         w = np.asarray(w, dtype=float)
         N = w.size
@@ -424,7 +439,7 @@ class KernelEstimator:
         else:          # one (low, high) row per scheduling dimension, as a (2, d) array
             self.rho_range_ = (rho.min(axis=0), rho.max(axis=0))
         self.blocks = []
-        for name, kernel in self.kernels.items():
+        for name, kernel in start.items():
             source = regressors[name] if isinstance(regressors[name], SourceRegressor) else None
             if source is not None and self.solver != "scalable" and not isinstance(kernel, ConstantKernel):
                 raise SolverError(f"term {name}: a rho-dependent parameter inside the integral is fitted in "
@@ -538,7 +553,7 @@ class KernelEstimator:
 
     # -------------------------------------------------------- hyperparameters
     def _theta(self):
-        th = [b.kernel.theta for b in self.blocks] + [np.log([self.noise_variance])]
+        th = [b.kernel.theta for b in self.blocks] + [np.log([self.noise_variance_])]
         return np.concatenate(th)
 
     def _bounds(self):
@@ -689,7 +704,7 @@ class KernelEstimator:
         theta0 = self._theta()
         if self.optimize and self.solver == "exact" and not self.all_weights_:
             # warm start: tune on the reduced-rank likelihood (cheap), then polish on the exact one
-            warm = KernelEstimator({n: k for n, k in self.kernels.items()}, self.noise_variance,
+            warm = KernelEstimator(dict(self.kernels_), self.noise_variance_,
                                    self.noise_variance_bounds, solver="scalable", optimize=True,
                                    n_restarts=self.n_restarts, random_state=self.random_state,
                                    accuracy=max(self.accuracy, 2.0))
@@ -734,12 +749,14 @@ class KernelEstimator:
         missing = [k for k in list(self.kernels) + ["w"] if k not in stats.sum_squares]
         if missing:
             raise ValueError(f"the statistics lack the sums of squares of {missing}")
+        start, self.noise_variance_ = self._start()
+        self.kernels_ = start
         self.rho_, self.N_, self.w_raw_, self.H_ = None, n, None, None
         self.w_scale_ = float(np.sqrt(stats.sum_squares["w"] / n)) or 1.0
         self.rho_range_ = tuple(stats.rho_range) if stats.rho_range is not None else None
         self.blocks = []
         col_scale = np.ones(stats.P)
-        for name, kernel in self.kernels.items():
+        for name, kernel in start.items():
             basis, sl = layout[name]
             if (basis is None) != isinstance(kernel, ConstantKernel):
                 raise ValueError(f"term {name}: a constant kernel needs one raw column, a stationary one a basis")
@@ -819,8 +836,8 @@ class KernelEstimator:
         kernels, sn2 = self._unpack(theta)
         for b, k in zip(self.blocks, kernels):
             b.kernel = k
-        self.kernels = {b.name: b.kernel for b in self.blocks}
-        self.noise_variance = sn2
+        self.kernels_ = {b.name: b.kernel for b in self.blocks}
+        self.noise_variance_ = sn2
 
     def _posterior(self):
         theta = self._theta()
@@ -974,7 +991,7 @@ class KernelEstimator:
                 out[f"{b.name}_{h.name}"] = float(val)
             if b.basis is not None:
                 out[f"{b.name}_basis_functions"] = int(b.basis.M)
-        out["noise_variance"] = float(self.noise_variance * self.w_scale_**2)
+        out["noise_variance"] = float(self.noise_variance_ * self.w_scale_**2)
         return out
 
     def log_marginal_likelihood_physical(self) -> float:
@@ -1121,7 +1138,7 @@ def integrate_length_scale(estimator: KernelEstimator, rho, regressors: dict, w,
     def estimator_for(ell):
         ks = dict(kernels)
         ks[term] = SquaredExponential(k0.variance, float(ell), k0.variance_bounds, (float(ell), float(ell)))
-        return KernelEstimator(ks, estimator.noise_variance, estimator.noise_variance_bounds,
+        return KernelEstimator(ks, estimator.noise_variance_, estimator.noise_variance_bounds,
                                solver=estimator.solver, n_restarts=0, random_state=estimator.random_state,
                                accuracy=estimator.accuracy, polish_iterations=estimator.polish_iterations,
                                operator=estimator.operator)

@@ -618,7 +618,7 @@ def _fit(spec, rho, reg, w, proc, rho_range, solver, kernels, n_restarts, random
         # the estimator saw the increments: the Identification's data are those it fitted
         w, reg, rho = est.w_ * est.w_scale_, {c: operator(np.asarray(v)[:, None])[:, 0] for c, v in reg.items()}, fitted_rho
     mixture = None
-    se = [c for c in spec.columns if isinstance(est.kernels.get(c), SquaredExponential)]
+    se = [c for c in spec.columns if isinstance(est.kernels_.get(c), SquaredExponential)]
     if integrate and noisy and len(se) == 1 and np.ndim(rho) == 1 and not sources:
         # the length scale is poorly determined where the record hardly excites the term:
         # integrate it out rather than plug in its most likely value (chapter 6)
@@ -634,7 +634,7 @@ def _drop_interpolants(mixture: LengthScaleMixture) -> LengthScaleMixture:
     repeats one noise realisation); its marginal likelihood then grows without bound and would
     take all the weight, with an estimate that means nothing.  If every point does, keep them.
     """
-    ok = np.array([c.noise_variance > 1.01 * c.noise_variance_bounds[0] for c in mixture.components])
+    ok = np.array([c.noise_variance_ > 1.01 * c.noise_variance_bounds[0] for c in mixture.components])
     if ok.all() or not ok.any():
         return mixture
     lml = np.where(ok, mixture.log_marginal_likelihoods, -np.inf)
@@ -704,7 +704,7 @@ def fit_quality(ident: Identification) -> dict:
         grid = ident.grid(101)
         forced = {term.name for term in ident.spec.terms if term.where == "force"}
         for c in ident.spec.columns:
-            if isinstance(est.kernels.get(c), SquaredExponential) and c not in forced:
+            if isinstance(est.kernels_.get(c), SquaredExponential) and c not in forced:
                 m, sd = ident.theta(c, grid, return_std=True)
                 ok = excitation(ident, c, grid) >= WEAK_EXCITATION
                 spread[c] = float(np.median(sd[ok] / np.maximum(np.abs(m[ok]), 1e-300))) if ok.any() else None
@@ -755,7 +755,7 @@ def to_json(ident: Identification, n: int | None = None) -> dict:
             out["theta"][c], out["theta_std"][c] = m.tolist(), sd.tolist()
         forced = {term.name for term in ident.spec.terms if term.where == "force"}
         exc = {c: excitation(ident, c, rho) for c in on_rho
-               if isinstance(est.kernels.get(c), SquaredExponential) and c not in forced}
+               if isinstance(est.kernels_.get(c), SquaredExponential) and c not in forced}
         out["excitation"] = {c: e.tolist() for c, e in exc.items()}
         out["weakly_excited"] = {c: _weak_ranges(rho, e) for c, e in exc.items()}
         if "snap" in exc:

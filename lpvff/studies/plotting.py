@@ -113,7 +113,7 @@ def identification_figure(ident: Identification):
     """
     from matplotlib.figure import Figure
 
-    cols = [c for c in ident.spec.columns if isinstance(ident.estimator.kernels.get(c), SquaredExponential)]
+    cols = [c for c in ident.spec.columns if isinstance(ident.estimator.kernels_.get(c), SquaredExponential)]
     cols = cols or list(ident.spec.columns)
     if np.ndim(ident.rho) == 1:
         fig = Figure(figsize=(7, 2.8 * len(cols)))
