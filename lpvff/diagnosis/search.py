@@ -99,7 +99,7 @@ from lpvff.errors import DataError, LpvffError
 from lpvff.gp.estimator import KernelEstimator
 from lpvff.gp.functions import Polynomial, constant
 from lpvff.gp.kernels import ConstantKernel
-from lpvff.identification.identify import identify
+from lpvff.identification.identify import STICK_FRACTION, identify
 from lpvff.model.spec import FeedforwardModel, ModelSpec, Reference, Term
 
 __all__ = [
@@ -655,10 +655,8 @@ def _refine(ev_of, xs, i, to_param):
     return float(to_param(best_x)), float(best_ev)
 
 
-#: Once a friction term is in the model, evidence data with |velocity| below this fraction of the
-#: peak velocity (the stick/creep regime, where the friction force is set by the loop and not by
-#: the velocity) are left out of the evidence.
-STICK_FRACTION = 0.02
+# Once a friction term is in the model, samples slower than STICK_FRACTION of the peak velocity
+# (the stick/creep regime) are left out of the evidence, as identify leaves them out of the fit.
 _FRICTION = ("coulomb_friction", "asymmetric_friction")
 
 
