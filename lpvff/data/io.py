@@ -169,6 +169,17 @@ def _experiment_bounds(e: np.ndarray, path: str = "",
     return [tuple(b) for b in bounds]
 
 
+def experiment_slices(n: int, experiment=None) -> list[slice]:
+    """Contiguous row ranges of the experiments (one slice when ``experiment`` is None); a
+    non-integer or non-contiguous column is refused naming the row (the one splitter)."""
+    if experiment is None:
+        return [slice(0, n)]
+    e = np.asarray(experiment)
+    if e.shape != (n,):
+        raise DataError(f"the experiment column has {e.size} rows, the record {n}")
+    return [slice(int(a), int(b)) for _, a, b in _experiment_bounds(e)]
+
+
 def _as_experiment(value, n: int, source: str = "") -> np.ndarray:
     arr = np.asarray(value)
     if arr.ndim != 1:

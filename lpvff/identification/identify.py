@@ -37,6 +37,7 @@ import numpy as np
 
 from lpvff import signals
 from lpvff.errors import DataError, LpvffError
+from lpvff.data.io import experiment_slices
 from lpvff.gp.basis import HilbertBasis
 from lpvff.gp.estimator import KernelEstimator, LengthScaleMixture, SourceRegressor, integrate_length_scale
 from lpvff.model.paper import section52
@@ -216,24 +217,6 @@ class Identification:
 
 
 # ------------------------------------------------------------------ experiments
-def experiment_slices(n: int, experiment=None) -> list[slice]:
-    """Contiguous row ranges of the experiments (one slice when ``experiment`` is None)."""
-    if experiment is None:
-        return [slice(0, n)]
-    e = np.asarray(experiment)
-    if e.shape != (n,):
-        raise DataError(f"the experiment column has {e.size} rows, the record {n}")
-    cuts = np.flatnonzero(e[1:] != e[:-1]) + 1
-    edges = np.concatenate([[0], cuts, [n]])
-    seen = set()
-    for a in edges[:-1]:
-        label = e[a].item()
-        if label in seen:
-            raise DataError(f"the rows of an experiment must be contiguous: experiment {label} comes back at row {int(a)}")
-        seen.add(label)
-    return [slice(int(a), int(b)) for a, b in zip(edges[:-1], edges[1:])]
-
-
 MAX_NUISANCE = 20
 """Up to this many experiments get a constant nuisance column each."""
 
