@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import hashlib
 import os
+import sys
 from pathlib import Path
 from urllib.parse import quote
 
@@ -79,13 +80,15 @@ def _mirror(name: str) -> Path:
 
 
 def _cache() -> Path:
+    """The download cache: ``$LPVFF_CACHE``, else the user cache folder ``lpvff`` (where
+    ``pooch.os_cache("lpvff")`` puts it; found without importing pooch, whose import loads tqdm)."""
     if os.environ.get("LPVFF_CACHE"):
         return Path(os.environ["LPVFF_CACHE"]).expanduser()
-    try:
-        import pooch
-    except ImportError:
-        return Path.home() / ".cache" / "lpvff"
-    return Path(pooch.os_cache("lpvff"))
+    if sys.platform == "darwin":
+        return Path.home() / "Library" / "Caches" / "lpvff"
+    if sys.platform == "win32":
+        return Path(os.environ.get("LOCALAPPDATA") or Path.home()) / "lpvff" / "Cache"
+    return Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "lpvff"
 
 
 def _folders(name: str, directory) -> list[tuple[str, Path]]:
