@@ -68,18 +68,25 @@ def integral(t, y) -> np.ndarray:
     return out
 
 
-def lowpass(t, x, cutoff: float | None, order: int = 4) -> np.ndarray:
-    """Zero-phase Butterworth low-pass (``filtfilt`` on second-order sections); None: unchanged."""
+def lowpass(t, x, cutoff: float | None, order: int = 4, design: str = "butter") -> np.ndarray:
+    """Zero-phase low-pass (``filtfilt`` on second-order sections); None: unchanged.
+
+    ``design="butter"``: Butterworth of ``order``.  ``design="cheby1"``: Chebyshev type I of ``order``
+    with 0.05 dB ripple, the anti-aliasing filter of MATLAB's and SciPy's ``decimate`` (order 8),
+    which the EMPS benchmark's published errors are computed with.
+    """
     x = np.asarray(x, dtype=float)
     if cutoff is None:
         return x
     fs = 1 / sample_time(t)
     if not 0 < cutoff < fs / 2:
         raise ValueError(f"cutoff {cutoff:g} Hz must lie between 0 and the Nyquist frequency {fs / 2:g} Hz")
+    if design not in ("butter", "cheby1"):
+        raise ValueError(f"design must be 'butter' or 'cheby1', got {design!r}")
     # scipy.signal takes about 1 s to import: only the commands that filter pay for it
     from scipy import signal
 
-    sos, zi, edge = _butter(int(order), float(cutoff) / fs)
+    sos, zi, edge = _design(int(order), float(cutoff) / fs, design)
     if x.ndim != 1 or x.size <= edge:
         return signal.sosfiltfilt(sos, x)          # scipy's own checks and messages
     # scipy's sosfiltfilt (odd extension by 3 (2 sections + 1) samples, forward and backward passes
@@ -91,13 +98,16 @@ def lowpass(t, x, cutoff: float | None, order: int = 4) -> np.ndarray:
 
 
 @lru_cache(maxsize=64)
-def _butter(order: int, fraction: float):
-    """``(sos, zi, edge)`` of the Butterworth low-pass at ``fraction`` of the sample rate, cached: a
-    record of many experiments filters each with the same design (designing it and its initial
-    state costs about 2 ms, filtering 3000 samples 0.2 ms)."""
+def _design(order: int, fraction: float, design: str = "butter"):
+    """``(sos, zi, edge)`` of the low-pass at ``fraction`` of the sample rate, cached: a record of many
+    experiments filters each with the same design (designing it and its initial state costs about
+    2 ms, filtering 3000 samples 0.2 ms)."""
     from scipy import signal
 
-    sos = signal.butter(order, fraction, fs=1.0, output="sos")
+    if design == "cheby1":
+        sos = signal.cheby1(order, 0.05, fraction, fs=1.0, output="sos")
+    else:
+        sos = signal.butter(order, fraction, fs=1.0, output="sos")
     ntaps = 2 * sos.shape[0] + 1 - min(int((sos[:, 2] == 0).sum()), int((sos[:, 5] == 0).sum()))
     return sos, signal.sosfilt_zi(sos), 3 * ntaps
 

@@ -135,8 +135,9 @@ class FakeFigure:
 def fake_diagnose(monkeypatch):
     calls = []
 
-    def diagnose(record, validation=None, **kw):
+    def diagnose(record, spec=None, validation=None, **kw):
         result = FakeDiagnosis(record, validation, **calls_options)
+        result.spec = spec
         calls.append(result)
         return result
 
@@ -509,12 +510,13 @@ def test_no_command_subprocess(tmp_path):
     assert "Traceback" not in proc.stderr
 
 
-def test_diagnose_model_with_plot_is_refused_in_one_line(data_file, tmp_path, capsys):
+def test_diagnose_model_spec_reaches_the_one_search_with_plot(fake_diagnose, data_file, tmp_path):
+    """--model SPEC goes to the same diagnose (as its spec), and --plot is drawn for every spec."""
     spec = tmp_path / "spec.json"
     spec.write_text(json.dumps({"terms": [{"name": "acceleration", "regressor": "position"}]}))
-    assert main(["diagnose", str(data_file), "--model", str(spec), "--plot", str(tmp_path / "d.png")]) == 2
-    assert "--plot" in one_error_line(capsys.readouterr().err, "diagnose")
-    assert not (tmp_path / "d.png").exists()
+    assert main(["diagnose", str(data_file), "--model", str(spec), "--plot", str(tmp_path / "d.png")]) == 0
+    assert [t.name for t in fake_diagnose.calls[0].spec.terms] == ["acceleration"]
+    assert (tmp_path / "d.png").exists()
 
 
 # ---------------------------------------------------------------- feedforward outside the range

@@ -618,16 +618,14 @@ def cmd_diagnose(args) -> int:
     else:
         reference = Record(t=record.t, r=record.r, rho=record.rho, u=None, y=None, source=record.source)
 
-    from lpvff.diagnosis.search import diagnose, diagnose_spec
+    from lpvff.diagnosis.search import diagnose
 
-    if args.model and plot_path:
-        raise DataError("--plot draws the diagnosis of the paper's model; with --model use identify --plot on the result")
     if args.model:
         check_json_depth(args.model, "model spec")
     spec = ModelSpec.load(args.model) if args.model else None
     progress = Progress(quiet=args.quiet)
     with progress.stage(f"diagnosing ({record.n} samples)"):
-        result = diagnose_spec(record, spec, validation) if spec else diagnose(record, validation=validation)
+        result = diagnose(record, spec=spec, validation=validation)
     progress.done()
     summary = dict(result.to_dict())
     summary["faults"] = faults.as_dict()

@@ -980,6 +980,30 @@ class KernelEstimator:
                 out += b.regressor * (K @ (b.regressor * self.alpha_))
         return out
 
+    def held_out_sse(self, folds: int = 5) -> float:
+        """Blocked cross-validation: held-out residual energy of the posterior mean (physical units).
+
+        The fitted rows are cut into ``folds`` contiguous blocks; for each, the posterior mean of the
+        weights with the tuned hyperparameters is computed from the other blocks and its residual on the
+        held-out block summed.  Weight-space fits with their samples only (``solver="scalable"`` or
+        constant kernels, after :meth:`fit`).
+        """
+        if not self.all_weights_:
+            raise ValueError("held_out_sse needs weight-space features (solver='scalable')")
+        H = self.H_ if self.H_ is not None else self._features()
+        w = self.w_
+        kernels, sn2 = self._unpack(self._theta())
+        s, _ = self._prior_weights(kernels, False)
+        reg = np.diag(np.sqrt(sn2 / np.maximum(s, 1e-300)))
+        edges = np.linspace(0, w.size, int(folds) + 1).astype(int)
+        sse = 0.0
+        for a, b in zip(edges[:-1], edges[1:]):
+            train = np.r_[0:a, b:w.size]
+            A = np.vstack([H[train], reg])
+            coef = np.linalg.lstsq(A, np.concatenate([w[train], np.zeros(self.P_)]), rcond=None)[0]
+            sse += float(np.sum((w[a:b] - H[a:b] @ coef) ** 2))
+        return sse * self.w_scale_**2
+
     # ----------------------------------------------------------------- report
     def hyperparameters(self) -> dict:
         """Tuned hyperparameters in physical units (variances of theta_i, length scales in rho)."""

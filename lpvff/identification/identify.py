@@ -325,7 +325,7 @@ def identify(t, u, y, rho, *, spec: ModelSpec | None = None, experiment=None, me
     poly = [t.name for t in spec.terms if t.kernel == "polynomial"]
     if poly:
         raise LpvffError(f"term(s) {', '.join(poly)}: identify fits 'constant' and 'se' kernels; a 'polynomial' "
-                         "parameter comes from diagnose (write the term with kernel 'se' to identify it)")
+                         "parameter is for model files written by hand (write the term with kernel 'se' to identify it)")
     if any(c.startswith(NUISANCE) for c in spec.columns):
         raise LpvffError(f"term names starting with '{NUISANCE}' are reserved")
     Ts = signals.sample_time(t[parts[0]])
@@ -574,10 +574,11 @@ def _fit_raw(spec, t, y, rho, w, parts, cutoff, sig, solver, kernels, n_restarts
 
 def _fit(spec, rho, reg, w, proc, rho_range, solver, kernels, n_restarts, random_state, integrate, noisy,
          operator=None, fitted_rho=None):
-    ks = dict(kernels) if kernels else default_kernels(rho, spec)
+    # kernels given (e.g. a warm start) take precedence; the spec's other columns get the defaults
+    ks = {**default_kernels(rho, spec), **(dict(kernels) if kernels else {})}
     sources = {c: v for c, v in reg.items() if isinstance(v, SourceRegressor)}
     for c, v in sources.items():
-        if not kernels and isinstance(ks.get(c), SquaredExponential):
+        if c not in (kernels or {}) and isinstance(ks.get(c), SquaredExponential):
             # theta of a force-placed term lives on its own points (rho, or y for "over": "y")
             ks[c] = default_kernels(v.points, ModelSpec((spec.term(c),)))[c]
     over_y = [v.points for c, v in sources.items() if spec.term(c).over == "y"]
@@ -585,6 +586,7 @@ def _fit(spec, rho, reg, w, proc, rho_range, solver, kernels, n_restarts, random
     for c in reg:
         if c.startswith(NUISANCE) and c not in ks:
             ks[c] = ConstantKernel(1e-6, (1e-16, 1e6))
+    ks = {c: k for c, k in ks.items() if c in reg}
     missing = [c for c in reg if c not in ks]
     if missing:
         raise LpvffError(f"no kernel for {', '.join(missing)}")

@@ -19,7 +19,7 @@ Regressors (the command-line contract's names; ``x0`` the experiment's first sam
 ``integral`` ``int(x - x0)``, ``position`` ``x - x0``, ``velocity`` ``dx/dt``, ``acceleration``
 ``d2x/dt2``: derivatives of order -1, 0, 1, 2 (the force-domain term is the derivative of order
 ``order + n``).  Forces the paper's model may lack enter ``w`` as their n-fold integrals:
-``coulomb`` sign(dx/dt) (``smoothing`` > 0: tanh(v / smoothing); a velocity below 1e-3 of the
+``coulomb`` sign(dx/dt) (``smoothing`` > 0: tanh(v / smoothing); a velocity below :data:`REST_SPEED` (1e-4) of the
 record's largest counts as rest, where the sign of a measured zero would be noise), ``offset`` 1, ``cogging`` sin and
 cos of 2 pi x / ``period`` (two parameters), ``viscous_positive`` dx/dt where it is positive,
 ``coulomb_positive`` 1 where dx/dt > 0 (with ``velocity`` and ``coulomb`` these make friction
@@ -27,17 +27,23 @@ direction-dependent), ``legendre`` P_k((x - center)/scale), k = 1..degree (a smo
 position-dependent force).  Kernels: ``constant``, ``se`` (squared exponential in rho, one length
 scale per dimension), ``trig`` (a finite Fourier basis in the angles rho, ``order`` K, default 2;
 ``trig_prior`` ``product``, ``orders`` or ``features``: :class:`lpvff.gp.kernels.TrigKernel`), a list of
-these (a sum: one function of each kind, tuned together) and ``polynomial`` (``degree``, ``center``, ``scale``: a polynomial in
-``(rho - center) / scale``, which ``diagnose`` fits for its snap candidate; ``identify`` fits the
-other two).  A top-level ``delay`` [s] evaluates every regressor at ``t + delay``;
-``noise`` says where the equation error is white (:attr:`ModelSpec.noise_model`).
+these (a sum: one function of each kind, tuned together) and ``polynomial`` (``degree``, ``center``,
+``scale``: a polynomial in ``(rho - center) / scale``, for model files written by hand; ``identify``
+fits the others).  A top-level ``delay`` [s] evaluates every regressor at ``t + delay``; ``noise``
+says where the equation error is white (:attr:`ModelSpec.noise_model`).
+
+Forces inside the integral: a term with ``where="force"`` (regressor ``offset`` g = 1, ``coulomb``
+or ``velocity``) has the w column ``I^n [theta(rho(t)) g(t)]`` (:func:`force_sources`; theta over the
+measured position with ``over="y"``) and the feedforward ``theta(rho(r)) g(r)``, exact, with no
+chain-rule terms.  A term with ``role="nuisance"`` (e.g. ``sinusoid``, sin and cos of 2 pi f t) is
+fitted and left out of the feedforward.
 """
 from __future__ import annotations
 
 import json
 import os
 from dataclasses import dataclass, field
-from math import comb
+from math import comb, factorial
 from typing import Mapping
 
 import numpy as np
@@ -374,6 +380,13 @@ def _read_json(path, what: str):
 
 
 # --------------------------------------------------------------- forcing functions
+#: Fraction of the peak speed below which a velocity counts as rest in the sign-type regressors
+#: (``coulomb`` without smoothing, ``coulomb_positive``, ``viscous_positive``).  At 1e-3 the EMPS
+#: estimation record loses 0.07 points of its relative error to samples that move slowly (0.1-0.2 mm/s)
+#: and are treated as at rest.
+REST_SPEED = 1e-4
+
+
 def force_columns(term: Term, x, v, t=None) -> list[np.ndarray]:
     """The force(s) a forcing term applies, as functions of position ``x`` and velocity ``v`` (and time
     ``t`` for ``sinusoid``); for a force-placed term its ``g`` (``offset`` 1, ``coulomb``, ``velocity``)."""
@@ -381,9 +394,10 @@ def force_columns(term: Term, x, v, t=None) -> list[np.ndarray]:
     v = np.asarray(v, dtype=float)
     reg = term.regressor
     if reg in ("coulomb_positive", "viscous_positive") or (reg == "coulomb" and not term.smoothing > 0):
-        # a velocity below 1e-3 of the largest counts as rest: the sign of a measured (noisy) zero is noise
+        # a velocity below REST_SPEED of the largest counts as rest: the sign of a measured (noisy) zero
+        # is noise
         vmax = float(np.max(np.abs(v))) if v.size else 0.0
-        v = np.where(np.abs(v) > 1e-3 * vmax, v, 0.0)
+        v = np.where(np.abs(v) > REST_SPEED * vmax, v, 0.0)
     if term.where == "force" and reg == "velocity":
         return [v]
     if reg == "sinusoid":
@@ -824,8 +838,6 @@ class SampledFeedforward:
     origin: float | None = None    # where 'position' is measured from (None: refuse a rho-dependent one)
 
     def __post_init__(self):
-        if self.model.spec.delay:
-            raise LpvffError("a delayed model is applied to a sampled reference (FeedforwardModel.force)")
         if self.variant not in VARIANTS:
             raise LpvffError(f"variant must be one of {VARIANTS}, got {self.variant!r}")
         for term in self.model.spec.terms:
@@ -838,9 +850,13 @@ class SampledFeedforward:
                                  "the reference's integral or start; apply the model to a sampled reference")
 
     def force(self, R, P) -> np.ndarray:
+        """The feedforward at the instants of ``R`` and ``P``; a model's ``delay`` advances them by a
+        Taylor shift of the derivatives given (exact for a reference piecewise quartic between breaks)."""
         R = np.asarray(R, dtype=float)
         P = np.asarray(P, dtype=float)
         model, n = self.model, self.model.spec.integrations
+        if model.spec.delay:
+            R, P = _taylor_shift(R, model.spec.delay), _taylor_shift(P, model.spec.delay)
         rho, drho, ddrho = P
         u = np.zeros(R.shape[1])
         for term in model.spec.terms:
@@ -876,6 +892,15 @@ class SampledFeedforward:
         """``u_dyn`` (eq. 24): what the chain and product rules add to the static feedforward."""
         static = SampledFeedforward(self.model, "static", self.rho_bar, self.name, self.origin)
         return self.force(R, P) - static.force(R, P)
+
+
+def _taylor_shift(D, delay: float) -> np.ndarray:
+    """Rows ``x, x', x'', ...`` at ``t + delay`` from the rows at ``t`` (Taylor series in the rows given)."""
+    out = np.zeros_like(D)
+    for k in range(D.shape[0]):
+        for j in range(k, D.shape[0]):
+            out[k] = out[k] + D[j] * delay ** (j - k) / factorial(j - k)
+    return out
 
 
 def load_model(path) -> FeedforwardModel:

@@ -13,8 +13,6 @@ from lpvff.systems.trajectory import Bounds, multi_move
 __all__ = ["robustness_sweep", "sweep_cases"]
 
 
-
-
 def sweep_cases():
     """(name, Ts, waypoints, bounds (v, a, j, d), noise std, effect spec, expected first effect)."""
     B0, B1 = (0.5, 1, 4, 16), (0.3, 2, 10, 100)
@@ -55,6 +53,12 @@ def sweep_cases():
         ("delay 2 ms, 4 moves, noise 1e-6", 2e-3, five, B1, 1e-6, {"delay": 2e-3}, "delay"),
         ("delay 6 ms, Ts 0.5 ms, 1 move, noise 1e-8", 5e-4, one, B0, 1e-8, {"delay": 6e-3}, "delay"),
         ("delay 10 ms, Ts 1 ms, 1 move", 1e-3, one, B0, 1e-7, {"delay": 10e-3}, "delay"),
+        ("spring 0.5 N/m to 0.5 m", 2e-3, two, B0, 1e-7, {"spring": 0.5}, "pose_force"),
+        ("spring 5 N/m, Ts 1 ms, 4 moves, noise 1e-6", 1e-3, five, B1, 1e-6, {"spring": 5.0}, "pose_force"),
+        ("bump 0.1 N, width 50 mm, 4 moves", 2e-3, five, B0, 1e-7, {"bump": (0.1, 0.05)}, "pose_force"),
+        ("disturbance 0.05 N at 0.3 Hz", 2e-3, two, B0, 1e-7, {"disturbance": (0.05, 0.3)}, "disturbance"),
+        ("disturbance 0.2 N at 2 Hz, Ts 1 ms, 4 moves", 1e-3, five, B1, 1e-7, {"disturbance": (0.2, 2.0)},
+         "disturbance"),
     ]
 
 
@@ -72,6 +76,12 @@ def _sweep_disturbance(spec):
             kw["disturbance"] = lambda t, x, A=val[0], P=val[1]: A * np.sin(2 * np.pi * x[0] / P)
         elif key == "cogging_load":
             kw["disturbance"] = lambda t, x, A=val[0], P=val[1]: A * np.sin(2 * np.pi * x[1] / P)
+        elif key == "spring":
+            kw["disturbance"] = lambda t, x, K=val: -K * (x[0] - 0.5)
+        elif key == "bump":
+            kw["disturbance"] = lambda t, x, A=val[0], W=val[1]: A * np.exp(-0.5 * ((x[0] - 0.45) / W) ** 2)
+        elif key == "disturbance":
+            kw["disturbance"] = lambda t, x, A=val[0], f=val[1]: A * np.sin(2 * np.pi * f * t) * np.ones(x.shape[1])
         elif key == "delay":
             kw["input_delay"] = val
     return kw
@@ -97,7 +107,10 @@ def robustness_sweep(names=None, seed: int = 11, closed_loop: bool = True):
         text = {"coulomb_friction": lambda: f"Fc = {par['coulomb']:.3g} N",
                 "force_offset": lambda: f"offset = {par['offset']:.3g} N",
                 "cogging": lambda: f"P = {1e3 * par['period']:.4g} mm, A = {par['cogging_amplitude']:.3g} N",
-                "delay": lambda: f"tau = {1e3 * par['delay']:.4g} ms"}.get(out["effect"], lambda: "")()
+                "delay": lambda: f"tau = {1e3 * par['delay']:.4g} ms",
+                "pose_force": lambda: f"over {par.get('over', 'y')}",
+                "disturbance": lambda: (f"f = {par['frequency']:.4g} Hz, "
+                                        f"A = {par['disturbance_amplitude']:.3g} N")}.get(out["effect"], lambda: "")()
         rows.append({"case": name, "expected": expected, "effects": out["effects"], "parameter": text,
                      "rel_before": out["relative_error_before"], "rel_after": out["relative_error_after"]})
         if closed_loop:
