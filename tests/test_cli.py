@@ -8,11 +8,11 @@ rule that nothing is written on failure. Bad-input tests run the real
 """
 
 import csv
+import dataclasses
 import json
 import os
 import subprocess
 import sys
-import types
 
 import numpy as np
 import pytest
@@ -90,39 +90,35 @@ def _fake_json(record, solver):
     }
 
 
-class FakeDiagnosis:
-    def __init__(self, record, validation, fail_plot=False, ff_len=None):
-        self.record, self.validation = record, validation
+class RecordedDiagnosis:
+    """A real diagnosis (``real_diagnosis``) as the command line's ``diagnose`` returns it, with the
+    arguments it was called with recorded; on request its figure fails to draw or its feedforward has
+    the wrong length."""
+
+    def __init__(self, result, record, spec, validation, fail_plot=False, ff_len=None):
+        # the real result reports validation errors only when the command line passed a record
+        self.result = result if validation is not None else dataclasses.replace(
+            result, validation=None, validation_record=None)
+        self.record, self.spec, self.validation = record, spec, validation
         self.fail_plot, self.ff_len = fail_plot, ff_len
         self.reference = None
 
     def to_dict(self):
-        d = {
-            "effect": "coulomb_friction",
-            "effects": ["coulomb_friction", "force_offset"],
-            "steps": [
-                {"effect": "coulomb_friction", "evidence": np.float64(42.0),
-                 "parameters": {"Fc": 20.4}, "rms": 1.5, "relative_error": 0.05},
-                {"effect": "force_offset", "evidence": 7.0,
-                 "parameters": {"offset": -3.1}, "rms": 1.2, "relative_error": 0.04},
-            ],
-            "rms_before": 3.0, "rms_after": 1.2,
-            "relative_error_before": 0.1, "relative_error_after": 0.04,
-        }
-        if self.validation is not None:
-            d["validation"] = {"rms_before": 3.3, "rms_after": 1.4,
-                               "relative_error_before": 0.11, "relative_error_after": 0.05}
-        return d
+        return self.result.to_dict()
+
+    def summary(self):
+        return self.result.summary()
 
     def feedforward(self, reference):
         self.reference = reference
+        t, before, after = self.result.feedforward(reference)
         n = reference.n if self.ff_len is None else self.ff_len
-        return reference.t[:n], np.ones(n), 2 * np.ones(n)
+        return t[:n], before[:n], after[:n]
 
     def plot(self):
         if self.fail_plot:
             raise ValueError("cannot draw the figure")
-        return FakeFigure()
+        return self.result.plot()
 
 
 class FakeFigure:
@@ -131,13 +127,28 @@ class FakeFigure:
             f.write(b"\x89PNG fake")
 
 
+@pytest.fixture(scope="module")
+def real_diagnosis():
+    """One real diagnosis, shared by the command-line tests: a simulated two-mass axis with Coulomb
+    friction (0.3 N), diagnosed from the paper's model, its own record as the validation."""
+    from lpvff.diagnosis.search import diagnose
+    from lpvff.systems.simulation import simulate
+    from lpvff.systems.trajectory import Bounds, multi_move
+
+    traj = multi_move([0.2, 0.8, 0.3], Bounds(0.5, 1, 4, 16), Ts=2e-3, dwell=0.2)
+    n = int(round(traj.duration / 2e-3)) + 1
+    data = simulate(traj, Ts=2e-3, substeps=2, noise=1e-7 * np.random.default_rng(7).standard_normal(n),
+                    disturbance=lambda t, x: -0.3 * np.tanh(x[2] / 1e-3))
+    record = Record(**data.as_columns())
+    return diagnose(record, validation=record)
+
+
 @pytest.fixture
-def fake_diagnose(monkeypatch):
+def fake_diagnose(monkeypatch, real_diagnosis):
     calls = []
 
     def diagnose(record, spec=None, validation=None, **kw):
-        result = FakeDiagnosis(record, validation, **calls_options)
-        result.spec = spec
+        result = RecordedDiagnosis(real_diagnosis, record, spec, validation, **calls_options)
         calls.append(result)
         return result
 
@@ -327,18 +338,23 @@ def test_diagnose_writes_all_outputs(fake_diagnose, data_file, tmp_path, capsys)
             "--feedforward", str(out / "ff.csv"), "--plot", str(out / "d.png")]
     assert main(args) == 0
     text = capsys.readouterr().out
-    for word in ("coulomb_friction", "force_offset", "evidence", "before", "after", "42", "0.04"):
-        assert word in text
     assert listing(out) == ["d.json", "d.png", "ff.csv"]
     data = json.loads((out / "d.json").read_text())
-    assert data["effect"] == "coulomb_friction" and data["steps"][0]["evidence"] == 42.0
+    # what is printed is the result's own summary; the JSON its to_dict (the simulated friction found)
+    assert fake_diagnose.calls[0].summary() in text
+    assert data["effect"] == "coulomb_friction"
+    assert data["steps"][0]["parameters"]["coulomb"] == pytest.approx(0.3, rel=0.03)
+    assert f"{data['steps'][0]['evidence']:9.4g}".strip() in text
     assert "validation" not in data
     ff = read_ff(out / "ff.csv")
     # default reference: DATA's own t, r, rho
     ref = fake_diagnose.calls[0].reference
     assert ref.u is None and ref.y is None and ref.n == 300
     np.testing.assert_array_equal(ff[:, 0], make_columns()["t"])
-    assert np.all(ff[:, 1] == 1) and np.all(ff[:, 2] == 2)
+    # the columns are the two models' forces for that reference (written with full precision)
+    _, before, after = fake_diagnose.calls[0].result.feedforward(ref)
+    np.testing.assert_allclose(ff[:, 1], before, rtol=1e-12, atol=1e-15)
+    np.testing.assert_allclose(ff[:, 2], after, rtol=1e-12, atol=1e-15)
     assert (out / "d.png").read_bytes().startswith(b"\x89PNG")
 
 

@@ -330,3 +330,20 @@ def test_emps_diagnosis_at_or_below_the_published_errors(emps):
     assert out["effects"][0] == "coulomb_friction"
     assert out["relative_error_after"] <= D.PUBLISHED_EMPS["asymmetric"]["relative_error_estimation"]
     assert out["validation"]["relative_error_after"] <= D.PUBLISHED_EMPS["symmetric"]["relative_error_validation"]
+
+
+def test_summary_renders_the_steps_the_errors_and_the_rejections(diagnosed):
+    """summary() is the result printing itself: the effect, its parameters and the errors it reports
+    are those of to_dict (read back from the text), and a rejected candidate carries its reason."""
+    _, _, result = diagnosed("cogging")
+    out, text = result.to_dict(), result.summary()
+    assert "added: cogging" in text
+    row = next(line for line in text.splitlines() if line.strip().startswith("cogging"))
+    assert f"period={out['steps'][0]['parameters']['period']:.4g}" in row
+    rec = next(line for line in text.splitlines() if line.strip().startswith("record")).split()
+    assert float(rec[1]) == pytest.approx(out["relative_error_before"], rel=1e-3)
+    assert float(rec[2]) == pytest.approx(out["relative_error_after"], rel=1e-3)
+    rejected = [c for c in out["candidates"] if "rejected" in c and "gain" in c]
+    if rejected:
+        best = max(rejected, key=lambda c: c["gain"])
+        assert best["rejected"] in text

@@ -165,3 +165,47 @@ def test_band_of_a_parameter_split_over_two_terms_needs_their_joint_posterior():
     m, s = ident.theta_sum(["inertia", "inertia_rho"], rho, return_std=True)
     assert np.allclose(m, j0 + m_g, rtol=1e-10)
     assert np.median(s) < 0.2 * np.median(s_g)
+
+
+# ------------------------------------------------- a torque of the pose on measured data (chapter 7)
+def _axis_records(axis, tmp_path):
+    """Runs A+B (two experiments) and C of ``axis`` as screened records, rho = (q2, q2 + q3)."""
+    from lpvff.data.faults import screen
+    from lpvff.data.io import load_record, save_record
+
+    need_data()
+    runs = {k: rb.load_run(f"{DATA}/run_{k}.mat", name=k) for k in "ABC"}
+    out = {}
+    for keys in ("AB", "C"):
+        path = tmp_path / f"axis{axis}_{keys}.csv"
+        rb.write_contract_csv(path, [runs[k] for k in keys], axis=axis, margin=0.1)
+        cols = load_record(path).file_columns()
+        cols["rho_2"] = cols["rho_1"] + cols["rho_2"]
+        save_record(path, cols)
+        out[keys] = screen(load_record(path), purpose="identify")[0]
+    return out
+
+
+MOTION_SPEC = {"integrations": 1, "noise": "increments", "terms": [
+    {"name": "inertia", "regressor": "velocity"}, {"name": "viscous", "regressor": "position"},
+    {"name": "coulomb", "regressor": "coulomb"}, {"name": "offset", "regressor": "offset"}]}
+
+
+def test_diagnose_finds_the_shoulders_torque_of_the_pose_and_not_one_on_the_base_axis(tmp_path):
+    """Axis 2 lifts the arm: from a model of the motion alone, diagnose adds a pose_force over rho,
+    and the torque error falls on A+B and on run C, which it never fits. Axis 1 turns about the
+    vertical (gravity does no work on it): there a pose force is rejected on the held-out blocks."""
+    from lpvff.diagnosis.search import diagnose
+
+    spec = ModelSpec.from_dict(MOTION_SPEC, "spec")
+    r2 = _axis_records(2, tmp_path)
+    out = diagnose(r2["AB"], spec, validation=r2["C"], effects=("pose_force",)).to_dict()
+    assert out["effects"] == ["pose_force"] and out["steps"][0]["parameters"]["over"] == "rho"
+    assert out["relative_error_after"] < out["relative_error_before"] / 3
+    assert out["validation"]["relative_error_after"] < 0.9 * out["validation"]["relative_error_before"]
+    r1 = _axis_records(1, tmp_path)
+    lpv = dict(MOTION_SPEC, terms=MOTION_SPEC["terms"] + [
+        {"name": "inertia_rho", "regressor": "velocity", "kernel": "se"}])
+    out1 = diagnose(r1["AB"], ModelSpec.from_dict(lpv, "spec"), effects=("pose_force",)).to_dict()
+    assert out1["effects"] == []
+    assert all("held-out" in c["rejected"] for c in out1["candidates"] if c["effect"] == "pose_force")

@@ -646,32 +646,7 @@ def cmd_diagnose(args) -> int:
     finally:
         outputs.discard()
 
-    steps = summary.get("steps", []) or []
-    effects = summary.get("effects", []) or []
-    print(f"diagnosis of {args.data}: effect {summary.get('effect', 'n/a')!s}"
-          f" (added: {', '.join(map(str, effects)) if effects else 'none'})")
-    rows = []
-    for s in steps:
-        if not isinstance(s, Mapping):
-            continue
-        params = _fmt_params(s.get("parameters"))
-        rows.append([str(s.get("effect", "?")), _num(s.get("evidence"), ".4g"), _num(s.get("rms"), ".4g"),
-                     _num(s.get("relative_error"), ".4g"), params])
-    if rows:
-        print(_table(["effect", "evidence", "rms [N]", "relative error", "parameters"], rows))
-    print(_table(
-        ["", "rms [N]", "relative error"],
-        [["before", _num(summary.get("rms_before"), ".4g"), _num(summary.get("relative_error_before"), ".4g")],
-         ["after", _num(summary.get("rms_after"), ".4g"), _num(summary.get("relative_error_after"), ".4g")]],
-    ))
-    val = summary.get("validation")
-    if isinstance(val, Mapping):
-        print(f"validation ({args.validation}):")
-        print(_table(
-            ["", "rms [N]", "relative error"],
-            [["before", _num(val.get("rms_before"), ".4g"), _num(val.get("relative_error_before"), ".4g")],
-             ["after", _num(val.get("rms_after"), ".4g"), _num(val.get("relative_error_after"), ".4g")]],
-        ))
+    print(result.summary())
     for line in faults.warnings + (vfaults.warnings if vfaults is not None else []):
         _warn("lpvff diagnose", line)
     for p in (json_path, ff_path, plot_path):

@@ -67,8 +67,11 @@ THRESHOLD = 10.0
 EFFECTS = ("coulomb_friction", "force_offset", "asymmetric_friction", "cogging", "delay", "pose_force",
            "disturbance")
 #: Blocked cross-validation: folds, and the largest held-out residual ratio (with / without) accepted.
+#: Measured on the data of the book: at 1.0 the robot's base axis gets a force over its own angle that
+#: raises the error on the unseen run from 7.6 % to 10.7 %; at 0.5 EMPS, from the published symmetric
+#: model, rejects the asymmetric friction (ratio 0.59) that lowers the error on its validation record.
 CV_FOLDS = 5
-CV_MAX_RATIO = 0.5
+CV_MAX_RATIO = 0.8
 #: The least relative fall of the force error on the record that a candidate must bring (on a
 #: noise-free record the evidence backs terms of 1e-7 N that change the error in its fifth digit).
 MIN_IMPROVEMENT = 0.01
@@ -223,6 +226,42 @@ class Diagnosis:
             vals = [float(ident.theta(c, ident.rho[:1])[0]) for c in t.columns]
             out[t.name] = vals[0] if len(vals) == 1 else vals
         return out
+
+    def summary(self, rejected: int = 5) -> str:
+        """The diagnosis as text, as a statsmodels result prints itself: the start, each added effect
+        with its evidence gain, search penalty, held-out ratio, error and parameters, the errors before
+        and after (and on the validation record), and the ``rejected`` strongest rejected candidates
+        with the reason."""
+        src = getattr(self.record, "source", None) or "record"
+        lines = [f"Diagnosis of {src}",
+                 f"  start: {', '.join(t.name for t in self.baseline.spec.terms)} "
+                 f"(integrations {self.baseline.spec.integrations}, noise on {self.noise_model})",
+                 f"  added: {', '.join(self.effects) if self.effects else 'none'}"]
+        if self.steps:
+            lines.append(f"  {'effect':20s} {'gain':>9s} {'penalty':>8s} {'held-out':>9s} {'rel. error':>10s}  "
+                         "parameters")
+            for st in self.steps:
+                par = ", ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}"
+                                for k, v in st["parameters"].items())
+                lines.append(f"  {st['effect']:20s} {st['evidence']:9.4g} {st['search_penalty']:8.3g} "
+                             f"{st['cv_ratio']:9.3g} {st['relative_error']:10.4g}  {par}")
+        rows = [("record", self.before, self.after)]
+        if self.validation is not None:
+            v = self.validation
+            rows.append(("validation", {"rms": v["rms_before"], "relative_error": v["relative_error_before"]},
+                         {"rms": v["rms_after"], "relative_error": v["relative_error_after"]}))
+        lines.append(f"  {'':12s} {'rel. error before':>17s} {'after':>9s} {'rms before':>11s} {'after':>9s}")
+        for name, b, a in rows:
+            lines.append(f"  {name:12s} {b['relative_error']:17.4g} {a['relative_error']:9.4g} {b['rms']:11.4g} "
+                         f"{a['rms']:9.4g}")
+        out = sorted((c for c in self.candidates if "rejected" in c and "gain" in c),
+                     key=lambda c: c["gain"], reverse=True)[:rejected]
+        if out:
+            lines.append("  rejected:")
+            lines += [f"    {c['effect']} (gain {c['gain']:.4g}): {c['rejected']}" for c in out]
+        lines.append(f"  evidence threshold {THRESHOLD:g} nats after the search penalty; held-out ratio at most "
+                     f"{CV_MAX_RATIO:g} ({CV_FOLDS} blocks); the error must fall by {MIN_IMPROVEMENT:.0%}")
+        return "\n".join(lines)
 
     def to_dict(self) -> dict:
         base = self.baseline
