@@ -21,14 +21,13 @@ import json
 import math
 import os
 import sys
-import tempfile
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Mapping, Sequence
 
 import numpy as np
 
 from lpvff import __version__
-from lpvff.data.io import (Record, check_json_depth, check_output_path, check_rho_spread, load_record,
-                          load_reference)
+from lpvff.data.io import (Record, StagedFiles, check_json_depth, check_output_path, check_rho_spread,
+                          load_record, load_reference, write_csv)
 from lpvff.errors import DataError, LpvffError
 from lpvff.data.faults import screen
 from lpvff.identification.identify import identify_record
@@ -212,13 +211,14 @@ def _json_text(obj) -> str:
     return json.dumps(to_jsonable(obj), indent=2, allow_nan=False) + "\n"
 
 
-class _Outputs:
-    """Output files: checked up front, staged as temp files, renamed at the end."""
+class _Outputs(StagedFiles):
+    """Output files of a command: checked up front (before any computation), then staged and renamed
+    together at the end (:class:`lpvff.data.io.StagedFiles`)."""
 
     def __init__(self, inputs: Sequence[str] = ()):
+        super().__init__()
         self._inputs = {os.path.realpath(p) for p in inputs if p}
         self._final: dict[str, str] = {}      # flag -> final path
-        self._staged: list[tuple[str, str]] = []  # (temp path, final path)
 
     def declare(self, flag: str, path: str | None) -> str | None:
         """Check an output path before any computation."""
@@ -233,40 +233,6 @@ class _Outputs:
                 raise DataError(f"{flag} and {other_flag} name the same file {spath}")
         self._final[flag] = spath
         return spath
-
-    def _temp(self, final: str) -> str:
-        parent = os.path.dirname(final) or "."
-        base = os.path.basename(final)
-        ext = os.path.splitext(base)[1]
-        fd, tmp = tempfile.mkstemp(prefix=f".{base}.", suffix=f".tmp{ext}", dir=parent)
-        os.close(fd)
-        self._staged.append((tmp, final))
-        return tmp
-
-    def stage_text(self, final: str, text: str) -> None:
-        tmp = self._temp(final)
-        with open(tmp, "w", encoding="utf-8", newline="\n") as f:
-            f.write(text)
-
-    def stage_with(self, final: str, write: Callable[[str], object]) -> None:
-        """Stage a file written by ``write(temp_path)`` (e.g. a matplotlib figure)."""
-        tmp = self._temp(final)
-        write(tmp)
-        if not os.path.exists(tmp) or os.path.getsize(tmp) == 0:
-            raise LpvffError(f"nothing was written for {final}")
-
-    def commit(self) -> None:
-        for tmp, final in self._staged:
-            os.replace(tmp, final)
-        self._staged = []
-
-    def discard(self) -> None:
-        for tmp, _ in self._staged:
-            try:
-                os.unlink(tmp)
-            except OSError:
-                pass
-        self._staged = []
 
 
 # --------------------------------------------------------------------------
@@ -502,8 +468,7 @@ def _table_csv(columns, rows) -> str:
         r, c = np.argwhere(~np.isfinite(arr))[0]
         raise LpvffError(f"the result has a non-finite value in column '{columns[c]}' at row {int(r)}; nothing written")
     buf = io.StringIO()
-    buf.write(",".join(columns) + "\n")
-    np.savetxt(buf, arr, fmt="%.17g", delimiter=",")
+    write_csv(buf, {c: arr[:, j] for j, c in enumerate(columns)})
     return buf.getvalue()
 
 
@@ -599,8 +564,7 @@ def _feedforward_csv(t, before, after, n_expected: int) -> str:
             f"the feedforward has the wrong length ({desc}; the reference has {n_expected} samples)"
         )
     buf = io.StringIO()
-    buf.write("t,u_ff_before,u_ff_after\n")
-    np.savetxt(buf, np.column_stack(list(cols.values())), fmt="%.17g", delimiter=",")
+    write_csv(buf, cols)
     return buf.getvalue()
 
 

@@ -41,7 +41,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from lpvff.errors import DataError
+from lpvff.errors import DataError, LpvffError
 
 __all__ = [
     "Record",
@@ -51,6 +51,8 @@ __all__ = [
     "check_rho_spread",
     "check_output_path",
     "atomic_write",
+    "StagedFiles",
+    "write_csv",
     "quantisation_step",
     "check_json_depth",
     "MAX_JSON_DEPTH",
@@ -921,28 +923,80 @@ def check_output_path(path, what: str = "output") -> str:
     return spath
 
 
+class StagedFiles:
+    """Files written as temporary files beside their final paths and renamed into place together
+    (:meth:`commit`), or removed (:meth:`discard`): a failure half-way leaves no output and no
+    temporary file.  The one staged writer of the package (:func:`atomic_write`, the command line)."""
+
+    def __init__(self):
+        self._staged: list[tuple[str, str]] = []  # (temp path, final path)
+
+    def _temp(self, final: str) -> str:
+        parent = os.path.dirname(final) or "."
+        base = os.path.basename(final)
+        ext = os.path.splitext(base)[1]
+        fd, tmp = tempfile.mkstemp(prefix=f".{base}.", suffix=f".tmp{ext}", dir=parent)
+        os.close(fd)
+        self._staged.append((tmp, final))
+        return tmp
+
+    def stage_file(self, final, write: Callable, binary: bool = False) -> None:
+        """Stage ``final`` written by ``write(open temporary file)``."""
+        tmp = self._temp(os.fspath(final))
+        mode = "wb" if binary else "w"
+        kwargs = {} if binary else {"encoding": "utf-8", "newline": "\n"}
+        with open(tmp, mode, **kwargs) as f:
+            write(f)
+
+    def stage_text(self, final, text: str) -> None:
+        self.stage_file(final, lambda f: f.write(text))
+
+    def stage_with(self, final, write: Callable[[str], object]) -> None:
+        """Stage a file written by ``write(temporary path)`` (e.g. a matplotlib figure)."""
+        final = os.fspath(final)
+        tmp = self._temp(final)
+        write(tmp)
+        if not os.path.exists(tmp) or os.path.getsize(tmp) == 0:
+            raise LpvffError(f"nothing was written for {final}")
+
+    def commit(self) -> None:
+        for tmp, final in self._staged:
+            os.replace(tmp, final)
+        self._staged = []
+
+    def discard(self) -> None:
+        for tmp, _ in self._staged:
+            try:
+                os.unlink(tmp)
+            except OSError:
+                pass
+        self._staged = []
+
+
 def atomic_write(path, write: Callable, binary: bool = False) -> None:
-    """Write ``path`` through a temporary file in the same directory, then rename.
+    """Write ``path`` through a temporary file in the same directory, then rename (:class:`StagedFiles`).
 
     ``write`` receives the open temporary file. On any failure the temporary
     file is removed and ``path`` is left untouched.
     """
-    spath = os.fspath(path)
-    parent = os.path.dirname(spath) or "."
-    base = os.path.basename(spath)
-    fd, tmp = tempfile.mkstemp(prefix=f".{base}.", suffix=".tmp", dir=parent)
+    staged = StagedFiles()
     try:
-        mode = "wb" if binary else "w"
-        kwargs = {} if binary else {"encoding": "utf-8", "newline": "\n"}
-        with os.fdopen(fd, mode, **kwargs) as f:
-            write(f)
-        os.replace(tmp, spath)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except OSError:
-            pass
-        raise
+        staged.stage_file(path, write, binary)
+        staged.commit()
+    finally:
+        staged.discard()
+
+
+def write_csv(f, columns: Mapping) -> None:
+    """Write equal-length columns ``{name: array}`` as CSV to the open text file ``f``: a header line,
+    then every value with 17 significant digits (a float round-trips), in blocks of rows.  The one CSV
+    writer of the package (data files, and the command line's feedforward and lookup tables)."""
+    names = list(columns)
+    f.write(",".join(names) + "\n")
+    n = np.size(next(iter(columns.values()))) if names else 0
+    for lo, hi in _blocks(0, n):
+        table = np.column_stack([np.asarray(columns[c], dtype=float).reshape(-1)[lo:hi] for c in names])
+        np.savetxt(f, table, fmt="%.17g", delimiter=",")
 
 
 def _mapping_of(record_or_mapping) -> dict[str, np.ndarray]:
@@ -1021,14 +1075,6 @@ def save_record(path, record_or_mapping) -> None:
         )
     arrays = _mapping_of(record_or_mapping)
     if ext == ".csv":
-        names = list(arrays)
-
-        def write(f):
-            f.write(",".join(names) + "\n")
-            for lo, hi in _blocks(0, next(iter(arrays.values())).size):
-                table = np.column_stack([np.asarray(arrays[c][lo:hi], dtype=float) for c in names])
-                np.savetxt(f, table, fmt="%.17g", delimiter=",")
-
-        atomic_write(spath, write)
+        atomic_write(spath, lambda f: write_csv(f, arrays))
     else:
         atomic_write(spath, lambda f: np.savez(f, **arrays), binary=True)
