@@ -347,3 +347,13 @@ def test_summary_renders_the_steps_the_errors_and_the_rejections(diagnosed):
     if rejected:
         best = max(rejected, key=lambda c: c["gain"])
         assert best["rejected"] in text
+
+
+def test_progress_is_called_once_per_fit(runs):
+    """The command line's progress line moves with the search: one call per fit of the search (the
+    start and, with one candidate effect, that candidate; the found model's refit is identify's)."""
+    _, record = runs("offset")
+    calls = []
+    out = D.diagnose(record, effects=("force_offset",), progress=lambda: calls.append(1)).to_dict()
+    assert out["effects"] == ["force_offset"]
+    assert len(calls) == 2

@@ -588,8 +588,8 @@ def cmd_diagnose(args) -> int:
         check_json_depth(args.model, "model spec")
     spec = ModelSpec.load(args.model) if args.model else None
     progress = Progress(quiet=args.quiet)
-    with progress.stage(f"diagnosing ({record.n} samples)"):
-        result = diagnose(record, spec=spec, validation=validation)
+    with progress.stage(f"diagnosing ({record.n} samples), fits") as step:
+        result = diagnose(record, spec=spec, validation=validation, progress=step)
     progress.done()
     summary = dict(result.to_dict())
     summary["faults"] = faults.as_dict()

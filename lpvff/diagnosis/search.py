@@ -81,8 +81,11 @@ ERROR_BAND = 0.04
 MOTION_BAND = 0.1
 #: Lines of the residual tried per step (cogging: against position; disturbance: against time).
 LINES = 3
-#: Delays tried, in samples.
-DELAY_SAMPLES = (0.5, 1.0, 2.0, 3.0, 5.0, 8.0)
+#: Cogging lines are looked for up to the wavenumber whose line lies in the error band at this quantile
+#: of the moving speeds (at the median, a 5 mm period at 0.5 m/s sampled at 1 kHz is out of reach).
+COGGING_SPEED_QUANTILE = 0.1
+#: Delays tried, in samples (up to 20: 10 ms at 0.5 ms sampling; the old search went to 25 ms).
+DELAY_SAMPLES = (0.5, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 8.0, 10.0, 12.0, 16.0, 20.0)
 #: Points of the least-squares refinement of a period or a frequency around a line.
 REFINE_POINTS = 81
 #: The published EMPS reference models (Janot, Gautier, Brunot 2019).
@@ -363,9 +366,10 @@ def _candidates(spec: ModelSpec, ident: Identification, record: Record, effects)
         moving = np.abs(r["v"]) > 0.05 * np.max(np.abs(r["v"]))
         if "cogging" in effects and not _has(spec, "cogging") and moving.sum() > 50:
             stroke = float(np.ptp(r["y"][moving]))
-            # the shortest period whose line stays inside the error band at the median speed
-            k_max = ERROR_BAND / signals.sample_time(record.t[:1000]) / max(float(np.median(np.abs(r["v"][moving]))),
-                                                                         1e-300)
+            # the shortest period whose line lies inside the error band at the slow end of the motion
+            # (the residual is low-passed at that band: a short period is seen while the axis is slow)
+            slow = float(np.quantile(np.abs(r["v"][moving]), COGGING_SPEED_QUANTILE))
+            k_max = ERROR_BAND / signals.sample_time(record.t[:1000]) / max(slow, 1e-300)
             ks = _lines(r["y"][moving], r["residual"][moving], 2.0 / stroke, k_max)
             out += [("cogging", spec.with_terms(Term(_free(spec, "cogging"), "cogging", period=1 / k)),
                      {"period": 1 / k, "extent": stroke}, LINES * REFINE_POINTS) for k in ks]
@@ -450,14 +454,15 @@ def _refined(scored, fit, ident, lml0, threshold, table):
 
 def diagnose(record: Record, spec: ModelSpec | None = None, validation: Record | None = None, *,
              threshold: float = THRESHOLD, effects=EFFECTS, max_steps: int = 6, method: str = "lowpass",
-             noise_model: str | None = None) -> Diagnosis:
+             noise_model: str | None = None, progress=None) -> Diagnosis:
     """Find the effects ``spec`` (default: the paper's model) lacks on ``record``, add them, fit again.
 
     Every candidate of :data:`EFFECTS` is tried on every spec (module docstring): fitted by
     :func:`~lpvff.identification.identify.identify`, scored by the estimator's evidence and by held-out blocked
     validation.  ``validation``: a record the fits never see, on which the errors before and after
     are also reported.  ``noise_model`` of the search (default: the spec's ``noise`` if declared,
-    else ``"increments"``).
+    else ``"increments"``).  ``progress``: a function called after every fit (the command line's
+    progress line).
     """
     unknown = [e for e in effects if e not in EFFECTS]
     if unknown:
@@ -473,8 +478,11 @@ def diagnose(record: Record, spec: ModelSpec | None = None, validation: Record |
         # defaults): the same optimum for what is shared, and fewer restarts
         kernels = None if start is None else {c: k for c, k in start.estimator.kernels.items()
                                               if c in s.columns or c.startswith("nuisance_offset")}
-        return identify(record.t, record.u, record.y, record.rho, spec=s, kernels=kernels,
-                        n_restarts=2 if start is None else 0, **kw)
+        out = identify(record.t, record.u, record.y, record.rho, spec=s, kernels=kernels,
+                       n_restarts=2 if start is None else 0, **kw)
+        if progress is not None:
+            progress()
+        return out
 
     current, ident = spec, fit(spec)
     baseline = ident

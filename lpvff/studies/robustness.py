@@ -108,6 +108,8 @@ def robustness_sweep(names=None, seed: int = 11, closed_loop: bool = True):
                 "force_offset": lambda: f"offset = {par['offset']:.3g} N",
                 "cogging": lambda: f"P = {1e3 * par['period']:.4g} mm, A = {par['cogging_amplitude']:.3g} N",
                 "delay": lambda: f"tau = {1e3 * par['delay']:.4g} ms",
+                "asymmetric_friction": lambda: (f"Fv+ - Fv- = {par['velocity_positive']:.3g} N s/m, "
+                                                f"Fc+ - Fc- = {par['coulomb_positive']:.3g} N"),
                 "pose_force": lambda: f"over {par.get('over', 'y')}",
                 "disturbance": lambda: (f"f = {par['frequency']:.4g} Hz, "
                                         f"A = {par['disturbance_amplitude']:.3g} N")}.get(out["effect"], lambda: "")()
