@@ -73,21 +73,12 @@ BENCH = {
 }
 
 
-def fake_identify_result(record, spec=None, solver="scalable", **kw):
-    return None, _fake_json(record, solver)
+def real_identify_result(record, spec=None, solver="scalable", **kw):
+    """The command's own computation (``identify_record``) on the record the command line passes: the
+    tests below wrap it to see what the command line hands over, and read a real result."""
+    from lpvff.identification.identify import identify_record
 
-
-def _fake_json(record, solver):
-    grid = np.linspace(record.rho.min(), record.rho.max(), 60)
-    return {
-        "rho": grid,
-        "theta": {"velocity": np.full(60, 2.5), "acceleration": np.full(60, 0.75),
-                  "snap": 1e-6 * (1 + grid)},
-        "hyperparameters": {"lengthscale": np.float64(0.02), "sigma_snap": 3e-6, "noise": 1e-9},
-        "log_marginal_likelihood": np.float64(1234.5),
-        "solver": solver,
-        "n": record.n,
-    }
+    return identify_record(record, spec=spec, solver=solver, **kw)
 
 
 class RecordedDiagnosis:
@@ -240,7 +231,7 @@ def test_identify_passes_record_and_solver(monkeypatch, data_file, tmp_path, cap
 
     def identify_record(record, spec=None, solver="scalable", **kw):
         seen["record"], seen["solver"] = record, solver
-        return fake_identify_result(record, spec, solver)
+        return real_identify_result(record, spec, solver)
 
     install(monkeypatch, identify_record=identify_record)
     out_json = tmp_path / "model.json"
@@ -248,13 +239,17 @@ def test_identify_passes_record_and_solver(monkeypatch, data_file, tmp_path, cap
     assert isinstance(seen["record"], Record) and seen["record"].n == 300
     assert seen["solver"] == "exact"
     out = capsys.readouterr().out
-    for word in ("300", "exact", "lengthscale", "velocity", "acceleration", "snap", "2.5", "0.75"):
-        assert word in out
     data = json.loads(out_json.read_text())
     assert set(data) >= {"rho", "theta", "hyperparameters", "log_marginal_likelihood", "solver", "n"}
-    assert isinstance(data["rho"], list) and len(data["rho"]) == 60
     assert set(data["theta"]) == {"velocity", "acceleration", "snap"}
     assert data["solver"] == "exact" and data["n"] == 300
+    assert isinstance(data["rho"], list) and len(data["rho"]) == len(data["theta"]["snap"])
+    # what is printed is what the JSON holds: the sample count, the solver, every hyperparameter's
+    # name and each parameter's range over the grid
+    for word in ("300", "exact", *data["hyperparameters"]):
+        assert word in out
+    for name, values in data["theta"].items():
+        assert f"theta {name + ':':<19s}{cli._range(values)}" in out
 
 
 def test_identify_default_solver_is_scalable(monkeypatch, data_file, capsys):
@@ -262,7 +257,7 @@ def test_identify_default_solver_is_scalable(monkeypatch, data_file, capsys):
 
     def identify_record(record, spec=None, solver="scalable", **kw):
         seen["solver"] = solver
-        return fake_identify_result(record, spec, solver)
+        return real_identify_result(record, spec, solver)
 
     install(monkeypatch, identify_record=identify_record)
     assert main(["identify", str(data_file)]) == 0
@@ -287,9 +282,10 @@ def test_identify_numerical_error_is_one_line_and_writes_nothing(monkeypatch, da
 
 def test_identify_failure_keeps_existing_output(monkeypatch, data_file, tmp_path, capsys):
     def identify_record(record, spec=None, solver="scalable", **kw):
-        res = _fake_json(record, solver)
-        res["theta"]["snap"][3] = np.inf
-        return None, res
+        ident, res = real_identify_result(record, spec, solver)
+        res["theta"]["snap"] = np.array(res["theta"]["snap"], dtype=float)
+        res["theta"]["snap"][3] = np.inf          # a result the command line must refuse to write
+        return ident, res
 
     install(monkeypatch, identify_record=identify_record)
     out_json = tmp_path / "model.json"
@@ -314,7 +310,7 @@ def test_identify_refuses_constant_rho(monkeypatch, tmp_path, capsys):
 
 
 def test_identify_refuses_to_overwrite_input(monkeypatch, data_file, capsys):
-    install(monkeypatch, identify_record=fake_identify_result)
+    install(monkeypatch, identify_record=real_identify_result)
     before = data_file.read_text()
     assert main(["identify", str(data_file), "--json", str(data_file)]) == 2
     one_error_line(capsys.readouterr().err, "identify")
