@@ -96,3 +96,21 @@ def test_positions_are_measured_from_the_mean_of_the_leading_rest():
     assert np.sqrt(np.mean(np.square(errors_first))) > 0.6 * sigma
     moving = 0.2 + 0.1 * t
     assert rest_origin(t, moving) == moving[0]
+
+
+def test_summary_renders_what_was_fitted(short_record):
+    """summary() is the result printing itself: the evidence, every hyperparameter and each
+    parameter as the estimator holds them (read back from the text), the processing as fitted."""
+    d = short_record
+    ident = identify(d.t, d.u, d.y, d.rho)
+    text = ident.summary()
+    lines = {line.split()[0]: line for line in text.splitlines()[1:] if line.startswith("    ")}
+    for name, value in ident.estimator.hyperparameters().items():
+        assert float(lines[name].split()[1]) == pytest.approx(value, rel=1e-5)
+    mean, sd = ident.theta("velocity", ident.rho[:1], return_std=True)
+    assert lines["velocity"].split()[1:4] == [f"{mean[0]:.6g}", "+-", f"{sd[0]:.2g}"]
+    snap = ident.theta("snap", ident.rho)
+    assert lines["snap"].split()[1:4] == [f"{snap.min():.6g}", "..", f"{snap.max():.6g}"]
+    lml = ident.estimator.log_marginal_likelihood_physical()
+    assert f"log marginal likelihood {lml:.8g} nats" in text
+    assert f"{ident.processing.sample_index.size} fitted" in text

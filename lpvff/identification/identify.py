@@ -189,6 +189,38 @@ class Identification:
         """The three feedforwards of Section 5.2 for the simulator: ``lti``, ``static_lpv``, ``dynamic_lpv``."""
         return section52(self.model, rho_bar)
 
+    def summary(self) -> str:
+        """The identification as text, as a statsmodels result prints itself: the spec and the
+        processing, the evidence, every tuned hyperparameter, and each parameter: a constant with its
+        posterior standard deviation, a function with its range over the fitted samples (over the
+        position's range for a term over ``y``)."""
+        est, p = self.estimator, self.processing
+        noise = "the increments of w (the force)" if p.noise_model == "increments" else "w"
+        filt = f", low-pass at {p.cutoff_hz:.4g} Hz" if p.cutoff_hz else ""
+        lines = [f"Identification of {', '.join(t.name for t in self.spec.terms)} "
+                 f"(integrations {self.spec.integrations}; white error on {noise})",
+                 f"  processing: {p.method}{filt}, "
+                 f"{'every sample' if p.decimation == 1 else f'every {p.decimation}th sample'}, "
+                 f"{p.sample_index.size} fitted, {p.experiments} experiment(s)",
+                 f"  solver {est.solver}; log marginal likelihood {est.log_marginal_likelihood_physical():.8g} nats",
+                 "  hyperparameters:"]
+        lines += [f"    {k:30s} {v:.6g}" for k, v in est.hyperparameters().items()]
+        lines.append("  parameters:")
+        for term in self.spec.terms:
+            if term.over == "y" and self.position_range is not None:
+                points = np.linspace(*self.position_range, 101)
+            else:
+                points = self.rho
+            role = " (nuisance: fitted, not in the feedforward)" if term.nuisance else ""
+            for c in term.columns:
+                mean, sd = self.theta(c, points, return_std=True)
+                if term.kernel == "constant":
+                    value = f"{float(mean[0]):.6g} +- {float(sd[0]):.2g}"
+                else:
+                    value = f"{float(np.min(mean)):.6g} .. {float(np.max(mean)):.6g} over {term.over}"
+                lines.append(f"    {c:30s} {value}{role}")
+        return "\n".join(lines)
+
     def grid(self, n: int = 101) -> np.ndarray:
         if np.ndim(self.rho) > 1:
             raise LpvffError("grid() is for one scheduling variable; use rho_range")
