@@ -383,19 +383,26 @@ def _candidates(spec: ModelSpec, ident: Identification, record: Record, effects)
     return out
 
 
+def _constants(terms, ident: Identification) -> dict:
+    """The fitted constants of ``terms`` by column, and the amplitude of each sin/cos pair."""
+    out = {}
+    for t in terms:
+        if t.kernel != "constant":
+            continue
+        for c in t.columns:
+            out[c] = float(ident.theta(c, ident.rho[:1])[0])
+        if t.regressor in ("cogging", "sinusoid"):
+            out[f"{t.name}_amplitude"] = float(np.hypot(out[f"{t.name}_sin"], out[f"{t.name}_cos"]))
+    return out
+
+
 def _step_parameters(effect, spec: ModelSpec, ident: Identification, searched: dict) -> dict:
     new = spec.terms[-2:] if effect == "asymmetric_friction" else spec.terms[-1:]
     params = {k: float(v) for k, v in searched.items() if k not in ("over", "extent")}
     if effect == "delay":
         return params
-    for t in new:
-        if t.kernel != "constant":
-            params["over"] = t.over
-            continue
-        for c in t.columns:
-            params[c] = float(ident.theta(c, ident.rho[:1])[0])
-        if t.regressor in ("cogging", "sinusoid"):
-            params[f"{t.name}_amplitude"] = float(np.hypot(params[f"{t.name}_sin"], params[f"{t.name}_cos"]))
+    params.update({"over": t.over for t in new if t.kernel != "constant"})
+    params.update(_constants(new, ident))
     return params
 
 
@@ -533,13 +540,9 @@ def diagnose(record: Record, spec: ModelSpec | None = None, validation: Record |
         # the found spec (a friction term leaves the stick phase out)
         final = identify(record.t, record.u, record.y, record.rho, spec=current, experiment=record.experiment,
                          method=method, noise_model=noise)
-        for s in steps:
-            s["parameters"].update({k: float(final.theta(k, final.rho[:1])[0]) for k in s["parameters"]
-                                    if k in current.columns})
-            for t in current.terms:
-                if f"{t.name}_amplitude" in s["parameters"]:
-                    s["parameters"][f"{t.name}_amplitude"] = float(np.hypot(
-                        s["parameters"][f"{t.name}_sin"], s["parameters"][f"{t.name}_cos"]))
+        for s in steps:       # each step's constants as the reported model has them
+            s["parameters"].update(_constants([t for t in current.terms
+                                               if any(c in s["parameters"] for c in t.columns)], final))
     before, after = model_error(baseline.model, record), model_error(final.model, record)
     val = None
     if validation is not None:
