@@ -28,12 +28,15 @@ def sample_time(t) -> float:
 
 
 def double_integral(t, u) -> np.ndarray:
-    """``w(t_k) = int_0^t_k int_0^s u`` with ``w(t_0) = w'(t_0) = 0`` (fourth order for smooth u)."""
+    """``w(t_k) = int_0^t_k int_0^s u`` with ``w(t_0) = w'(t_0) = 0`` (fourth order for smooth u).
+
+    ``u`` is one signal or a matrix of signals in its columns (time along axis 0), as every
+    operation of this module: each column is integrated as it would be alone."""
     u = np.asarray(u, dtype=float)
     Ts = sample_time(t)
     c = Ts**2 / 12
     # in place, in the order of  wd = integral(u) - c (du - du[0]),  w = integral(wd) - c (u - u[0])
-    du = np.gradient(u, Ts, edge_order=2)
+    du = np.gradient(u, Ts, edge_order=2, axis=0)
     du -= du[0]
     du *= c
     wd = integral(t, u)
@@ -50,7 +53,7 @@ def single_integral(t, u) -> np.ndarray:
     """``int_0^t_k u`` with the Euler-Maclaurin end correction (fourth order for smooth u): ``w`` for n = 1."""
     u = np.asarray(u, dtype=float)
     Ts = sample_time(t)
-    du = np.gradient(u, Ts, edge_order=2)
+    du = np.gradient(u, Ts, edge_order=2, axis=0)
     return integral(t, u) - Ts**2 / 12 * (du - du[0])
 
 
@@ -58,13 +61,13 @@ def integral(t, y) -> np.ndarray:
     """Cumulative trapezoidal integral ``int_0^t y`` starting at zero."""
     y = np.asarray(y, dtype=float)
     Ts = sample_time(t)
-    out = np.empty(y.size)
+    out = np.empty(y.shape)
     out[0] = 0.0
     step = out[1:]                       # Ts (y_k + y_k+1) / 2, in place, then its running sum
     np.add(y[:-1], y[1:], out=step)
     np.multiply(Ts, step, out=step)
     step /= 2
-    np.cumsum(step, out=step)
+    np.cumsum(step, axis=0, out=step)
     return out
 
 
@@ -87,13 +90,17 @@ def lowpass(t, x, cutoff: float | None, order: int = 4, design: str = "butter") 
     from scipy import signal
 
     sos, zi, edge = _design(int(order), float(cutoff) / fs, design)
-    if x.ndim != 1 or x.size <= edge:
-        return signal.sosfiltfilt(sos, x)          # scipy's own checks and messages
+    if x.ndim == 2 and x.shape[1] == 0:
+        return x.copy()
+    if x.ndim not in (1, 2) or x.shape[0] <= edge:
+        return signal.sosfiltfilt(sos, x, axis=0)          # scipy's own checks and messages
     # scipy's sosfiltfilt (odd extension by 3 (2 sections + 1) samples, forward and backward passes
-    # started at the steady state of the ends), with the design and its initial state computed once
+    # started at the steady state of the ends), with the design and its initial state computed once;
+    # a matrix is filtered along its columns in one call (each column as it would be alone)
     ext = np.concatenate((2 * x[:1] - x[edge:0:-1], x, 2 * x[-1:] - x[-2:-(edge + 2):-1]))
-    y, _ = signal.sosfilt(sos, ext, zi=zi * ext[:1])
-    y, _ = signal.sosfilt(sos, y[::-1], zi=zi * y[-1:])
+    z = zi if x.ndim == 1 else zi[:, :, None]
+    y, _ = signal.sosfilt(sos, ext, axis=0, zi=z * ext[:1])
+    y, _ = signal.sosfilt(sos, y[::-1], axis=0, zi=z * y[-1:])
     return y[::-1][edge:-edge]
 
 

@@ -357,3 +357,20 @@ def test_progress_is_called_once_per_fit(runs):
     out = D.diagnose(record, effects=("force_offset",), progress=lambda: calls.append(1)).to_dict()
     assert out["effects"] == ["force_offset"]
     assert len(calls) == 2
+
+
+def test_line_scan_equals_a_least_squares_fit_per_wavenumber(monkeypatch):
+    """_sin_cos_sse solves every wavenumber's sin/cos fit at once by its 2 x 2 normal equations, in
+    chunks; here each is fitted on its own by lstsq. The scan's minimum is the planted line."""
+    rng = np.random.default_rng(3)
+    x = np.sort(rng.uniform(0.0, 0.2, 5000))
+    res = 0.3 * np.sin(2 * np.pi * x / 0.013 + 0.4) + rng.standard_normal(x.size)
+    k = np.linspace(70.0, 85.0, 41)
+    ref = []
+    for kk in k:
+        A = np.column_stack([np.sin(2 * np.pi * kk * x), np.cos(2 * np.pi * kk * x)])
+        ref.append(np.sum((res - A @ np.linalg.lstsq(A, res, rcond=None)[0]) ** 2))
+    monkeypatch.setattr(D, "SIN_COS_CHUNK", 3 * x.size)          # 3 wavenumbers per chunk
+    out = D._sin_cos_sse(x, res, k)
+    np.testing.assert_allclose(out, ref, rtol=1e-10)
+    assert abs(1 / k[np.argmin(out)] - 0.013) < 0.5 * (1 / 76.5 - 1 / 77.0) + 1e-4

@@ -137,3 +137,27 @@ def test_fit_leaves_its_arguments_alone_and_stores_what_it_learned(solver):
     warm.fit(rho, reg, w)
     assert warm.log_marginal_likelihood_value_ >= first - 1e-6
     assert warm.kernels_ is not before
+
+
+@pytest.mark.parametrize("noise", [0.05, 0.0])
+def test_held_out_residual_equals_the_ridge_solution_of_the_other_blocks(noise):
+    """held_out_sse reduces each block once by QR and solves the other blocks' regularised least
+    squares from the stacked reductions: the same as the normal equations of the explicit training
+    rows (computed here, well conditioned with noise) or lstsq on them (noise-free, where the
+    noise variance sits at its bound)."""
+    rho, reg, w, _ = problem(N=400, noise=noise)
+    est = KernelEstimator(kernels(), noise_variance=1e-2, solver="scalable").fit(rho, reg, w)
+    H, wn = est._features(), est.w_
+    kernels_, sn2 = est._unpack(est._theta())
+    s, _ = est._prior_weights(kernels_, False)
+    edges = np.linspace(0, wn.size, 6).astype(int)
+    sse = 0.0
+    for a, b in zip(edges[:-1], edges[1:]):
+        tr = np.r_[0:a, b:wn.size]
+        if noise:
+            coef = np.linalg.solve(H[tr].T @ H[tr] + np.diag(sn2 / s), H[tr].T @ wn[tr])
+        else:
+            A = np.vstack([H[tr], np.diag(np.sqrt(sn2 / s))])
+            coef = np.linalg.lstsq(A, np.r_[wn[tr], np.zeros(s.size)], rcond=None)[0]
+        sse += np.sum((wn[a:b] - H[a:b] @ coef) ** 2)
+    assert est.held_out_sse(5) == pytest.approx(sse * est.w_scale_**2, rel=1e-8)

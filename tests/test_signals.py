@@ -47,3 +47,17 @@ def test_lowpass_equals_scipys_sosfiltfilt_bit_for_bit():
         for cutoff, order in ((10.0, 4), (123.0, 2), (3.3, 6)):
             sos = sps.butter(order, cutoff, fs=1e3, output="sos")
             np.testing.assert_array_equal(lowpass(t, x, cutoff, order), sps.sosfiltfilt(sos, x))
+
+
+def test_a_matrix_is_processed_column_by_column_bit_for_bit():
+    """The signal operations take a matrix of signals in its columns (the estimator sends every
+    basis column of a force-placed term through them at once): each column as it would be alone."""
+    rng = np.random.default_rng(7)
+    t = np.arange(2000) * 1e-3
+    A = np.cumsum(rng.standard_normal((t.size, 5)), axis=0)
+    ops = [lambda x: signals.lowpass(t, x, 20.0), lambda x: signals.lowpass(t, x, 40.0, 8, "cheby1"),
+           lambda x: signals.integral(t, x), lambda x: signals.single_integral(t, x),
+           lambda x: signals.double_integral(t, x)]
+    for op in ops:
+        np.testing.assert_array_equal(op(A), np.column_stack([op(A[:, j]) for j in range(A.shape[1])]))
+    assert signals.lowpass(t, np.zeros((t.size, 0)), 20.0).shape == (t.size, 0)

@@ -55,6 +55,7 @@ import numpy as np
 from lpvff import signals
 from lpvff.data.io import Record, experiment_slices
 from lpvff.errors import DataError, LpvffError
+from lpvff.gp.threads import limits_blas
 from lpvff.identification.identify import Identification, identify
 from lpvff.model.spec import FeedforwardModel, ModelSpec, Reference, Term, force_columns
 
@@ -152,13 +153,25 @@ def model_error(model: FeedforwardModel, record: Record) -> dict:
 
 # ----------------------------------------------------------------------- lines
 def _sin_cos_sse(x, res, k):
-    """Residual energy of ``res`` after a least-squares fit of sin, cos(2 pi k x) for each wavenumber k."""
+    """Residual energy of ``res`` after a least-squares fit of sin, cos(2 pi k x) for each wavenumber k.
+
+    All wavenumbers at once, by the 2 x 2 normal equations of each pair (a pair over more than a
+    period is close to orthogonal: the system is well conditioned)."""
+    x, res, k = (np.asarray(a, float) for a in (x, res, np.atleast_1d(k)))
     out = np.empty(k.size)
-    for i, kk in enumerate(k):
-        A = np.column_stack([np.sin(2 * np.pi * kk * x), np.cos(2 * np.pi * kk * x)])
-        coef = np.linalg.lstsq(A, res, rcond=None)[0]
-        out[i] = float(np.sum((res - A @ coef) ** 2))
-    return out
+    step = max(1, SIN_COS_CHUNK // max(x.size, 1))          # wavenumbers per chunk: bounded memory
+    for i in range(0, k.size, step):
+        phase = 2 * np.pi * np.outer(k[i:i + step], x)
+        S, C = np.sin(phase), np.cos(phase)
+        ss, cc, sc = np.einsum("ij,ij->i", S, S), np.einsum("ij,ij->i", C, C), np.einsum("ij,ij->i", S, C)
+        sr, cr = S @ res, C @ res
+        det = ss * cc - sc**2
+        out[i:i + step] = (cc * sr**2 - 2 * sc * sr * cr + ss * cr**2) / np.where(det > 0, det, np.inf)
+    return float(res @ res) - out
+
+
+SIN_COS_CHUNK = 2_000_000
+"""Samples times wavenumbers evaluated at once by :func:`_sin_cos_sse` (about 16 MB per array)."""
 
 
 def _lines(x, res, k_min: float, k_max: float, count: int = LINES) -> list:
@@ -459,6 +472,7 @@ def _refined(scored, fit, ident, lml0, threshold, table):
     return out
 
 
+@limits_blas
 def diagnose(record: Record, spec: ModelSpec | None = None, validation: Record | None = None, *,
              threshold: float = THRESHOLD, effects=EFFECTS, max_steps: int = 6, method: str = "lowpass",
              noise_model: str | None = None, progress=None) -> Diagnosis:

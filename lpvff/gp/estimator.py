@@ -59,6 +59,10 @@ EXACT_MAX_N = 20000
 _CHUNK = 4096
 """Rows of the feature matrix evaluated and reduced at a time (weight-space fits)."""
 
+HELD_OUT_RCOND = 1e-10
+"""Smallest ratio of R's diagonal in :meth:`KernelEstimator.held_out_sse` solved by back substitution
+(below it, the regularised problem is near singular and lstsq truncates it)."""
+
 REDUCER = None
 """Where :meth:`WeightStatistics.reduce` runs: None (in process) or a function with the signature of
 :meth:`WeightStatistics.from_samples` (:func:`lpvff.gp.distributed.reduction_on` sets it)."""
@@ -980,6 +984,7 @@ class KernelEstimator:
                 out += b.regressor * (K @ (b.regressor * self.alpha_))
         return out
 
+    @limits_blas
     def held_out_sse(self, folds: int = 5) -> float:
         """Blocked cross-validation: held-out residual energy of the posterior mean (physical units).
 
@@ -997,10 +1002,21 @@ class KernelEstimator:
         reg = np.diag(np.sqrt(sn2 / np.maximum(s, 1e-300)))
         edges = np.linspace(0, w.size, int(folds) + 1).astype(int)
         sse = 0.0
-        for a, b in zip(edges[:-1], edges[1:]):
-            train = np.r_[0:a, b:w.size]
-            A = np.vstack([H[train], reg])
-            coef = np.linalg.lstsq(A, np.concatenate([w[train], np.zeros(self.P_)]), rcond=None)[0]
+        P = self.P_
+        # each block's rows [H_b, w_b] reduced once by QR to P + 1 rows (R_b and Q_b^T w_b): the
+        # regularised least squares [H; reg] coef = [w; 0] of the other blocks is then the one of
+        # their stacked reductions, a small problem (no squaring of the condition, as a Gram would)
+        parts = [np.column_stack([H[a:b], w[a:b]]) for a, b in zip(edges[:-1], edges[1:])]
+        reduced = [np.linalg.qr(Ab, mode="r") if Ab.shape[0] > P + 1 else Ab for Ab in parts]
+        prior = np.column_stack([reg, np.zeros(P)])
+        for j, (a, b) in enumerate(zip(edges[:-1], edges[1:])):
+            A = np.vstack([r for i, r in enumerate(reduced) if i != j] + [prior])
+            R = np.linalg.qr(A, mode="r")
+            d = np.abs(np.diag(R[:P, :P]))
+            if d.min() > HELD_OUT_RCOND * d.max():
+                coef = linalg.solve_triangular(R[:P, :P], R[:P, P])
+            else:                                    # near singular: lstsq truncates it
+                coef = np.linalg.lstsq(A[:, :P], A[:, P], rcond=None)[0]
             sse += float(np.sum((w[a:b] - H[a:b] @ coef) ** 2))
         return sse * self.w_scale_**2
 

@@ -417,8 +417,7 @@ def identify(t, u, y, rho, *, spec: ModelSpec | None = None, experiment=None, me
         if method == "filtered_output":
             chains.append(lambda A, rows=rows: A[rows])
         else:
-            chains.append(lambda A, ts=ts, rows=rows: _columnwise(
-                lambda c: signals.lowpass(ts, c, cutoff, order), A)[rows])
+            chains.append(lambda A, ts=ts, rows=rows: signals.lowpass(ts, A, cutoff, order)[rows])
         if increments:
             # full-rate rows go to the estimator; the operator differences and then picks `keep`
             W.append(wf)
@@ -534,11 +533,6 @@ class IncrementOperator:
         return float(-self.n * sum(len(keep) * np.log(Ts) for _, _, keep, Ts in self.blocks))
 
 
-def _columnwise(f, A) -> np.ndarray:
-    A = np.asarray(A, dtype=float)
-    return np.column_stack([f(A[:, j]) for j in range(A.shape[1])]) if A.shape[1] else A
-
-
 def _sources(spec, t, rho, parts, positions, chains) -> dict:
     """:class:`~lpvff.gp.estimator.SourceRegressor` of each force-placed term with a rho-dependent kernel.
 
@@ -559,8 +553,8 @@ def _sources(spec, t, rho, parts, positions, chains) -> dict:
 
         def transform(A, parts=parts, chains=chains):
             A = np.asarray(A, dtype=float)
-            return np.vstack([chains[k](_columnwise(lambda c, s=s: nfold_integral(t[s], c, n), A[s]))
-                              for k, s in enumerate(parts)])
+            # every column at once: the signal operations work along the columns of a matrix
+            return np.vstack([chains[k](nfold_integral(t[s], A[s], n)) for k, s in enumerate(parts)])
 
         out[name] = SourceRegressor(points, g, transform)
     return out
