@@ -35,6 +35,7 @@ from lpvff.gp.estimator import KernelEstimator, integrate_length_scale
 from lpvff.identification.identify import (LENGTH_SCALE_GRID, NUISANCE, Identification, Processing, default_kernels,
                              paper_regressors)
 from lpvff.gp.kernels import ConstantKernel
+from lpvff.gp.threads import limits_blas
 from lpvff.model.spec import ModelSpec
 
 
@@ -84,6 +85,7 @@ def _whitening(U, theta_a: float, theta_snap_on_data, Ts: float) -> np.ndarray:
     return linalg.solve_triangular(C, U.T, trans="T")
 
 
+@limits_blas
 def identify_iv(t, u, y, rho, r, *, n_filters: int = 3, filter_hz: float = 3.0, weighting: str = "gls",
                 kernels: dict | None = None, integrate: bool = True, n_restarts: int = 0,
                 random_state: int = 0, rcond: float = 1e-10) -> Identification:
