@@ -36,3 +36,24 @@ def test_inside_the_limit_blas_runs_on_one_thread(clean_env):
         with limited_blas():
             assert _blas_threads() == {1}
         assert _blas_threads() == {2}                  # restored on the way out
+
+
+def test_a_nested_limited_block_leaves_the_pools_alone(clean_env, monkeypatch):
+    """Setting the limit costs milliseconds (threadpoolctl), so a block inside one already limited
+    to the same count does not set it again; after the outer block the caller's pools are back."""
+    from lpvff.gp import threads
+
+    calls = []
+    controller = threads._controller()
+    real = controller.limit
+    monkeypatch.setattr(controller, "limit", lambda **kw: calls.append(kw) or real(**kw))
+    with threadpool_limits(limits=2, user_api="blas"):
+        with limited_blas():
+            with limited_blas():
+                assert _blas_threads() == {1}
+            assert _blas_threads() == {1}
+        assert _blas_threads() == {2}
+        assert len(calls) == 1
+        with limited_blas():                   # a new outermost block sets it again
+            assert _blas_threads() == {1}
+        assert len(calls) == 2

@@ -17,9 +17,10 @@ from __future__ import annotations
 
 import functools
 import os
+import threading
 from contextlib import contextmanager
 
-from threadpoolctl import threadpool_limits
+from threadpoolctl import ThreadpoolController
 
 __all__ = ["limited_blas", "limits_blas", "blas_limit", "DEFAULT_THREADS", "LIMIT_ENV"]
 
@@ -42,15 +43,35 @@ def blas_limit() -> int | None:
     return DEFAULT_THREADS
 
 
+_state = threading.local()        # the limit in force in this thread's outermost limited block
+_controllers: list = []
+
+
+def _controller() -> ThreadpoolController:
+    # finding the loaded BLAS libraries costs about 5 ms: done once, at the first limited block
+    # (numpy's and scipy's BLAS are loaded by then: the callers import scipy.linalg)
+    if not _controllers:
+        _controllers.append(ThreadpoolController())
+    return _controllers[0]
+
+
 @contextmanager
 def limited_blas():
-    """Run the block with BLAS limited to :func:`blas_limit` threads (nested use is cheap)."""
+    """Run the block with BLAS limited to :func:`blas_limit` threads.
+
+    Nested use costs nothing: inside a block already limited to the same number of threads the
+    thread pools are left as they are (the estimator's fit runs inside identify, inside diagnose)."""
     limit = blas_limit()
-    if limit is None:
+    if limit is None or getattr(_state, "limit", None) == limit:
         yield
         return
-    with threadpool_limits(limits=limit, user_api="blas"):
-        yield
+    outer = getattr(_state, "limit", None)
+    with _controller().limit(limits=limit, user_api="blas"):
+        _state.limit = limit
+        try:
+            yield
+        finally:
+            _state.limit = outer
 
 
 def limits_blas(func):
