@@ -307,22 +307,61 @@ def _rho_range(rho) -> tuple:
 
 
 # ------------------------------------------------------------------ identify
+@dataclass(frozen=True)
+class IdentifyOptions:
+    """How :func:`identify` treats a record and fits it; every field's default is identify's.
+
+    Processing: ``method`` (module docstring); ``cutoff`` [Hz] fixes the low-pass
+    (``lowpass``/``filtered_output``) or pre-filters ``y`` (``raw``); ``sigma`` the noise level;
+    ``decimate``/``spacing`` the thinning (every ``spacing * fs / (2 cutoff)``-th sample); ``edge``
+    the cutoff periods dropped at each end of every experiment; ``order`` the Butterworth order;
+    ``noise_model`` and ``stick_fraction`` as in :func:`identify`.
+
+    Fit: ``solver`` of the :class:`~lpvff.gp.estimator.KernelEstimator`; ``kernels`` start
+    kernels by column (a warm start: the spec's other columns get :func:`default_kernels`) and
+    ``noise_variance`` the start of the noise variance (of w normalised to unit RMS);
+    ``optimize=False`` keeps the start's hyperparameters (the evidence at a given setting);
+    ``n_restarts`` and ``random_state`` of the optimiser; with ``integrate`` the length scale of a
+    one-dimensional SE term is integrated out of the posterior (noisy fits only,
+    :func:`lpvff.gp.estimator.integrate_length_scale`).
+    """
+
+    method: str = "lowpass"
+    noise_model: str | None = None
+    cutoff: float | None = None
+    sigma: float | None = None
+    decimate: bool = True
+    spacing: float = 1.0
+    edge: float = 1.0
+    order: int = 4
+    stick_fraction: float | None = None
+    solver: str = "scalable"
+    kernels: dict | None = None
+    noise_variance: float | None = None
+    optimize: bool = True
+    n_restarts: int = 2
+    random_state: int = 0
+    integrate: bool = True
+
+    def with_(self, **changes) -> "IdentifyOptions":
+        """A copy with ``changes``; an unknown name is a one-line error."""
+        known = [f.name for f in dataclasses.fields(self)]
+        unknown = [k for k in changes if k not in known]
+        if unknown:
+            raise LpvffError(f"identify: unknown setting(s) {', '.join(unknown)} (known: {', '.join(known)})")
+        return dataclasses.replace(self, **changes) if changes else self
+
+
 @limits_blas
-def identify(t, u, y, rho, *, spec: ModelSpec | None = None, experiment=None, method: str = "lowpass",
-             solver: str = "scalable", w=None, cutoff: float | None = None, sigma: float | None = None,
-             kernels: dict | None = None, decimate: bool = True, spacing: float = 1.0, edge: float = 1.0,
-             order: int = 4, integrate: bool = True, noise_model: str | None = None, n_restarts: int = 2,
-             random_state: int = 0, stick_fraction: float | None = None) -> Identification:
+def identify(t, u, y, rho, *, spec: ModelSpec | None = None, experiment=None, w=None,
+             options: IdentifyOptions | None = None, **settings) -> Identification:
     """Identify the feedforward model ``spec`` (default: the paper's eq. 23a) from a closed-loop record.
 
     ``t, u, y`` are (N,), ``rho`` (N,) or (N, d); ``experiment`` an optional (N,) label per row.
     ``w`` may be given (e.g. the simulator's exact double integral); otherwise it is the n-fold
-    integral of ``u`` per experiment.  ``method``: see the module docstring.  ``cutoff`` [Hz] fixes
-    the low-pass (``lowpass``/``filtered_output``) or pre-filters ``y`` (``raw``); ``sigma`` the
-    noise level; ``decimate``/``spacing`` the thinning (every ``spacing * fs / (2 cutoff)``-th
-    sample), ``edge`` the cutoff periods dropped at each end of every experiment.  With
-    ``integrate`` the length scale of a one-dimensional SE term is integrated out of the posterior
-    (noisy fits only; :func:`lpvff.gp.estimator.integrate_length_scale`).
+    integral of ``u`` per experiment.  How the record is processed and fitted is an
+    :class:`IdentifyOptions` (``options``), whose fields may also be given by name
+    (``identify(t, u, y, rho, method="raw")`` is ``options=IdentifyOptions(method="raw")``).
 
     ``noise_model`` (default: the spec's, :attr:`lpvff.model.spec.ModelSpec.noise_model`): ``"w"`` (the
     paper's: white equation error on w) or ``"increments"`` (white
@@ -336,11 +375,14 @@ def identify(t, u, y, rho, *, spec: ModelSpec | None = None, experiment=None, me
     model, samples slower than this fraction of the peak speed are not fitted; 0 fits every sample
     (needed to compare the evidence of the two noise models on the same samples).
     """
-    stick_fraction = STICK_FRACTION if stick_fraction is None else float(stick_fraction)
+    opts = (options or IdentifyOptions()).with_(**settings)
+    method, cutoff, sigma, order = opts.method, opts.cutoff, opts.sigma, opts.order
+    decimate, spacing, edge = opts.decimate, opts.spacing, opts.edge
+    stick_fraction = STICK_FRACTION if opts.stick_fraction is None else float(opts.stick_fraction)
     if not 0 <= stick_fraction < 1:
         raise LpvffError(f"stick_fraction must lie in [0, 1), got {stick_fraction}")
     spec = spec or ModelSpec.paper()
-    noise_model = noise_model or spec.noise_model
+    noise_model = opts.noise_model or spec.noise_model
     if method not in METHODS:
         raise LpvffError(f"method must be one of {METHODS}, got {method!r}")
     if noise_model not in NOISE_MODELS:
@@ -369,13 +411,11 @@ def identify(t, u, y, rho, *, spec: ModelSpec | None = None, experiment=None, me
         acc = np.concatenate([signals.second_derivative(t[s], y[s] - y[s][0])[1:-1] for s in parts])
         rel = np.sqrt(6) * sig / Ts**2 / max(float(np.sqrt(np.mean(acc**2))), 1e-300)
         if rel < RAW_NOISE_LIMIT:
-            return _fit_raw(spec, t, y, rho, w, parts, None, sig, solver, kernels, n_restarts, random_state,
-                            noise_model, stick_fraction)
+            return _fit_raw(spec, t, y, rho, w, parts, None, sig, opts, noise_model, stick_fraction)
         longest = max(parts, key=lambda s: s.stop - s.start)
         cutoff = signals.choose_cutoff(t[longest], y[longest], sig)
     if method == "raw":
-        return _fit_raw(spec, t, y, rho, w, parts, cutoff, sig, solver, kernels, n_restarts, random_state,
-                        noise_model, stick_fraction)
+        return _fit_raw(spec, t, y, rho, w, parts, cutoff, sig, opts, noise_model, stick_fraction)
     if method == "filtered_output" and cutoff is None:
         longest = max(parts, key=lambda s: s.stop - s.start)
         cutoff = signals.choose_cutoff(t[longest], y[longest], sig)
@@ -437,15 +477,13 @@ def identify(t, u, y, rho, *, spec: ModelSpec | None = None, experiment=None, me
     reg.update(_sources(spec, t, rho, parts, positions, chains))
     if increments:
         op = IncrementOperator(tuple(blocks), spec.integrations)
-        return _fit_increments(spec, rho, reg, np.concatenate(W), op, proc, _rho_range(rho), kernels,
-                               n_restarts, random_state, integrate)
+        return _fit_increments(spec, rho, reg, np.concatenate(W), op, proc, _rho_range(rho), opts)
     lab = np.concatenate(nuis)
     # a constant per experiment absorbs what the origin's noise leaves in theta_a (y - y0); with many
     # experiments (each measured from the mean of its leading rest) the origins are good enough alone
     for k in range(len(parts) if len(parts) <= MAX_NUISANCE else 0):
         reg[f"{NUISANCE}_{k}" if len(parts) > 1 else NUISANCE] = (lab == k).astype(float)
-    return _fit(spec, rho[idx], reg, np.concatenate(W), proc, _rho_range(rho), solver, kernels,
-                n_restarts, random_state, integrate, noisy=True)
+    return _fit(spec, rho[idx], reg, np.concatenate(W), proc, _rho_range(rho), opts, noisy=True)
 
 
 @dataclass(frozen=True)
@@ -473,8 +511,7 @@ class StencilIncrements:
         return self.jacobian
 
 
-def _fit_increments(spec, rho, reg, w, op, proc, rho_range, kernels, n_restarts, random_state, integrate,
-                    noisy=True):
+def _fit_increments(spec, rho, reg, w, op, proc, rho_range, o: IdentifyOptions, noisy=True):
     """Fit with white noise on the increments; when few rows are kept (decimation) only the rows the
     difference stencil touches are handed to the estimator (memory ~ the kept rows, not the record)."""
     stencil = op.stencil_rows()
@@ -482,10 +519,10 @@ def _fit_increments(spec, rho, reg, w, op, proc, rho_range, kernels, n_restarts,
         sub = IncrementOperator.for_stencil(op)
         return _fit(spec, rho[stencil], {c: v.take(stencil) if isinstance(v, SourceRegressor) else v[stencil]
                                          for c, v in reg.items()}, w[stencil], proc, rho_range,
-                    "scalable", kernels, n_restarts, random_state, integrate, noisy=noisy, operator=sub,
+                    o.with_(solver="scalable"), noisy=noisy, operator=sub,
                     fitted_rho=rho[np.concatenate([s + k for s, _, k, _ in op.blocks])])
-    return _fit(spec, rho, reg, w, proc, rho_range, "scalable", kernels, n_restarts, random_state, integrate,
-                noisy=noisy, operator=op, fitted_rho=rho[np.concatenate([s + k for s, _, k, _ in op.blocks])])
+    return _fit(spec, rho, reg, w, proc, rho_range, o.with_(solver="scalable"), noisy=noisy, operator=op,
+                fitted_rho=rho[np.concatenate([s + k for s, _, k, _ in op.blocks])])
 
 
 @dataclass(frozen=True)
@@ -573,8 +610,8 @@ def _term_of(spec: ModelSpec, column: str) -> str:
     raise KeyError(column)
 
 
-def _fit_raw(spec, t, y, rho, w, parts, cutoff, sig, solver, kernels, n_restarts, random_state,
-             noise_model="w", stick_fraction=STICK_FRACTION):
+def _fit_raw(spec, t, y, rho, w, parts, cutoff, sig, o: IdentifyOptions, noise_model="w",
+             stick_fraction=STICK_FRACTION):
     smooth = [signals.lowpass(t[s], y[s], cutoff) for s in parts]
     regs = [model_regressors(spec, t[s], y[s], smooth=smooth[k]) for k, s in enumerate(parts)]
     reg = {c: np.concatenate([r[c] for r in regs]) for c in spec.columns}
@@ -591,16 +628,15 @@ def _fit_raw(spec, t, y, rho, w, parts, cutoff, sig, solver, kernels, n_restarts
         blocks = tuple((s.start, s.stop, keep, signals.sample_time(t[s])) for s, keep in zip(parts, keeps))
         idx = np.concatenate([s.start + b[2] for s, b in zip(parts, blocks)])
         proc = Processing("raw", cutoff, 1, sig, idx, len(parts), noise_model="increments")
-        return _fit_increments(spec, rho, reg, w, IncrementOperator(blocks, n), proc, _rho_range(rho), kernels,
-                               n_restarts, random_state, integrate=False, noisy=False)
+        return _fit_increments(spec, rho, reg, w, IncrementOperator(blocks, n), proc, _rho_range(rho),
+                               o.with_(integrate=False), noisy=False)
     proc = Processing("raw", cutoff, 1, sig, np.arange(t.size), len(parts))
-    return _fit(spec, rho, reg, w, proc, _rho_range(rho), solver, kernels, n_restarts, random_state,
-                integrate=False, noisy=False)
+    return _fit(spec, rho, reg, w, proc, _rho_range(rho), o.with_(integrate=False), noisy=False)
 
 
-def _fit(spec, rho, reg, w, proc, rho_range, solver, kernels, n_restarts, random_state, integrate, noisy,
-         operator=None, fitted_rho=None):
+def _fit(spec, rho, reg, w, proc, rho_range, o: IdentifyOptions, noisy, operator=None, fitted_rho=None):
     # kernels given (e.g. a warm start) take precedence; the spec's other columns get the defaults
+    kernels = o.kernels
     ks = {**default_kernels(rho, spec), **(dict(kernels) if kernels else {})}
     sources = {c: v for c, v in reg.items() if isinstance(v, SourceRegressor)}
     for c, v in sources.items():
@@ -620,9 +656,10 @@ def _fit(spec, rho, reg, w, proc, rho_range, solver, kernels, n_restarts, random
     est_regressors, est_w = reg, w
     # noise-free records: the estimator's noise floor (1e-12 of mean(w^2)) keeps the factorisations
     # well posed; a filtered noisy record may sit below it, so the floor is lowered there
-    est = KernelEstimator(ks, solver=solver, noise_variance=1e-4 if noisy else 1e-6,
+    start = o.noise_variance if o.noise_variance is not None else 1e-4 if noisy else 1e-6
+    est = KernelEstimator(ks, solver=o.solver, noise_variance=start, optimize=o.optimize,
                           noise_variance_bounds=(1e-20, 10.0) if noisy else (1e-12, 10.0),
-                          n_restarts=n_restarts, random_state=random_state, operator=operator)
+                          n_restarts=o.n_restarts, random_state=o.random_state, operator=operator)
     est.fit(rho, reg, w)
     reg = {c: v.column() if isinstance(v, SourceRegressor) else v for c, v in reg.items()}
     if operator is not None:
@@ -630,7 +667,7 @@ def _fit(spec, rho, reg, w, proc, rho_range, solver, kernels, n_restarts, random
         w, reg, rho = est.w_ * est.w_scale_, {c: operator(np.asarray(v)[:, None])[:, 0] for c, v in reg.items()}, fitted_rho
     mixture = None
     se = [c for c in spec.columns if isinstance(est.kernels_.get(c), SquaredExponential)]
-    if integrate and noisy and len(se) == 1 and np.ndim(rho) == 1 and not sources:
+    if o.integrate and o.optimize and noisy and len(se) == 1 and np.ndim(rho) == 1 and not sources:
         # the length scale is poorly determined where the record hardly excites the term:
         # integrate it out rather than plug in its most likely value (chapter 6)
         mixture = _drop_interpolants(
