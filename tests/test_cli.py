@@ -1,10 +1,12 @@
-"""Tests of the command-line plumbing (lpvff.cli.main), with fake numerical layers.
+"""Tests of the command line (lpvff.cli.main) on real results.
 
-The numerical functions (run_benchmark, identify_record, diagnose) are
-replaced by fakes injected into ``sys.modules``, so these tests exercise only
-argument parsing, printing, JSON writing, exit codes, one-line errors and the
-rule that nothing is written on failure. Bad-input tests run the real
-``python -m lpvff`` in a subprocess: they fail while loading the data.
+The numerical functions the commands call (the benchmark's ``run``, ``identify_record``, ``diagnose``)
+are wrapped where the command line looks them up: the wrappers run the real computation (on a small
+benchmark, the record the command passes, one shared real diagnosis), record what they were handed,
+and on request break the result, so that these tests check argument passing, what is printed against
+the result it renders, JSON writing, exit codes, one-line errors and the rule that nothing is written
+on failure. Bad-input tests run the real ``python -m lpvff`` in a subprocess: they fail while loading
+the data.
 """
 
 import csv
@@ -42,13 +44,13 @@ def data_file(tmp_path):
     return path
 
 
-_HOME = {"identify_record": cli, "diagnose": diagnosis, "run_benchmark": benchmark}
+_HOME = {"identify_record": cli, "diagnose": diagnosis, "run": benchmark}
 
 
 def install(monkeypatch, **attrs):
-    """Replace the numerical functions the command line calls by fakes (where it looks them up:
-    ``identify_record`` in lpvff.cli.main, the lazily imported ``diagnose`` and ``run_benchmark`` in
-    their modules)."""
+    """Replace the numerical functions the command line calls by wrappers (where it looks them up:
+    ``identify_record`` in lpvff.cli.main, the lazily imported ``diagnose`` and the benchmark's ``run``
+    in their modules)."""
     for k, v in attrs.items():
         monkeypatch.setattr(_HOME[k], k, v)
 
@@ -65,12 +67,16 @@ def listing(directory):
     return sorted(p.name for p in directory.iterdir())
 
 
-BENCH = {
-    "rms": {"lti": np.float64(1.0e-7), "static_lpv": 6.1e-8, "dynamic_lpv": 1.5e-9},
-    "paper_rms": {"lti": 9.9e-8, "static_lpv": 5.9e-8, "dynamic_lpv": 1.4e-9},
-    "theta3_max_relative_error": np.float32(0.0123),
-    "settings": {"Ts": 1e-3, "N": np.int64(4000), "bounds": np.array([0.0, 0.1])},
-}
+#: The Section 5 example, made small: a 0.2 m move on a 4 ms grid (700 samples), two RK4 substeps
+#: per sample, without the true-parameter runs (about 3 s against the full benchmark's 15 s).
+SMALL_BENCHMARK = dict(rho_end=0.4, n_samples=700, Ts=4e-3, substeps=2)
+
+
+@pytest.fixture(scope="module")
+def small_benchmark():
+    """One real benchmark run (lpvff.studies.benchmark.run) on SMALL_BENCHMARK's settings."""
+    settings = dataclasses.replace(benchmark.BenchmarkSettings(), **SMALL_BENCHMARK)
+    return benchmark.run(settings, with_true=False)
 
 
 def real_identify_result(record, spec=None, solver="scalable", **kw):
@@ -181,32 +187,50 @@ def test_usage_errors_exit_2_one_line(argv, capsys):
 # ---------------------------------------------------------------- benchmark
 
 
-def test_benchmark_prints_table_and_writes_json(monkeypatch, tmp_path, capsys):
-    install(monkeypatch, run_benchmark=lambda: BENCH)
+def test_benchmark_prints_table_and_writes_json(monkeypatch, small_benchmark, tmp_path, capsys):
+    install(monkeypatch, run=lambda: small_benchmark)
     out_json = tmp_path / "bench.json"
     assert main(["benchmark", "--json", str(out_json)]) == 0
     out = capsys.readouterr().out
-    for word in ("approach", "RMS [m]", "paper RMS [m]", "ratio", "lti", "static_lpv", "dynamic_lpv"):
-        assert word in out
-    assert "1.01" in out  # lti ratio 1.0e-7 / 9.9e-8
-    assert "theta3" in out and "0.0123" in out
+    assert small_benchmark.summary() in out
+    # the printed table, read back, against the result's runs: the tracking error of each closed
+    # loop recomputed here from its reference and true position, the paper's values and the ratio
+    rows = {line.split()[0]: line.split() for line in out.splitlines()
+            if line.split() and line.split()[0] in benchmark.PAPER_RMS}
+    assert set(rows) == {"lti", "static_lpv", "dynamic_lpv"}
+    for name, run in small_benchmark.runs.items():
+        rms = float(np.sqrt(np.mean((run.r - run.y_true) ** 2)))
+        ours, paper, ratio = (float(v) for v in rows[name][1:4])
+        assert ours == pytest.approx(rms, rel=5e-3)
+        assert paper == benchmark.PAPER_RMS[name]
+        assert ratio == pytest.approx(rms / paper, rel=5e-3)
+    # theta3's largest relative error, recomputed from the identified model and the true plant
+    rho = small_benchmark.model.grid(201)
+    true = small_benchmark.plant.theta_snap(rho)
+    err = float(np.max(np.abs(small_benchmark.model.theta("snap", rho) - true) / np.abs(true)))
+    printed = [line for line in out.splitlines() if line.startswith("theta3 max relative error:")]
+    assert len(printed) == 1 and float(printed[0].split(":")[1]) == pytest.approx(err, rel=5e-3)
     data = json.loads(out_json.read_text())
     assert set(data) == {"rms", "paper_rms", "theta3_max_relative_error", "settings"}
-    assert data["rms"]["lti"] == 1.0e-7
-    assert data["settings"]["N"] == 4000 and data["settings"]["bounds"] == [0.0, 0.1]
+    assert data["rms"] == small_benchmark.rms() and data["paper_rms"] == benchmark.PAPER_RMS
+    assert data["theta3_max_relative_error"] == pytest.approx(err, rel=1e-12)
+    assert data["settings"]["n_samples"] == 700 and data["settings"]["Ts"] == 4e-3
     assert listing(tmp_path) == ["bench.json"]
 
 
-def test_benchmark_without_json_writes_nothing(monkeypatch, tmp_path, capsys):
-    install(monkeypatch, run_benchmark=lambda: BENCH)
+def test_benchmark_without_json_writes_nothing(monkeypatch, small_benchmark, tmp_path, capsys):
+    install(monkeypatch, run=lambda: small_benchmark)
     monkeypatch.chdir(tmp_path)
     assert main(["benchmark"]) == 0
     assert listing(tmp_path) == []
 
 
-def test_benchmark_nan_refused(monkeypatch, tmp_path, capsys):
-    bad = dict(BENCH, rms={"lti": float("nan"), "static_lpv": 1.0, "dynamic_lpv": 1.0})
-    install(monkeypatch, run_benchmark=lambda: bad)
+def test_benchmark_nan_refused(monkeypatch, small_benchmark, tmp_path, capsys):
+    # a closed loop that diverged: its true position is NaN, so is its RMS
+    lti = small_benchmark.runs["lti"]
+    broken = dataclasses.replace(lti, y_true=np.full_like(lti.y_true, np.nan))
+    bad = dataclasses.replace(small_benchmark, runs={**small_benchmark.runs, "lti": broken})
+    install(monkeypatch, run=lambda: bad)
     out_json = tmp_path / "bench.json"
     assert main(["benchmark", "--json", str(out_json)]) == 2
     line = one_error_line(capsys.readouterr().err, "benchmark")
@@ -214,9 +238,9 @@ def test_benchmark_nan_refused(monkeypatch, tmp_path, capsys):
     assert listing(tmp_path) == []
 
 
-def test_benchmark_missing_output_directory_checked_first(monkeypatch, tmp_path, capsys):
+def test_benchmark_missing_output_directory_checked_first(monkeypatch, small_benchmark, tmp_path, capsys):
     called = []
-    install(monkeypatch, run_benchmark=lambda: called.append(1) or BENCH)
+    install(monkeypatch, run=lambda: called.append(1) or small_benchmark)
     assert main(["benchmark", "--json", str(tmp_path / "nodir" / "b.json")]) == 2
     line = one_error_line(capsys.readouterr().err, "benchmark")
     assert "does not exist" in line
@@ -231,7 +255,8 @@ def test_identify_passes_record_and_solver(monkeypatch, data_file, tmp_path, cap
 
     def identify_record(record, spec=None, solver="scalable", **kw):
         seen["record"], seen["solver"] = record, solver
-        return real_identify_result(record, spec, solver)
+        seen["ident"], res = real_identify_result(record, spec, solver)
+        return seen["ident"], res
 
     install(monkeypatch, identify_record=identify_record)
     out_json = tmp_path / "model.json"
@@ -244,12 +269,19 @@ def test_identify_passes_record_and_solver(monkeypatch, data_file, tmp_path, cap
     assert set(data["theta"]) == {"velocity", "acceleration", "snap"}
     assert data["solver"] == "exact" and data["n"] == 300
     assert isinstance(data["rho"], list) and len(data["rho"]) == len(data["theta"]["snap"])
-    # what is printed is what the JSON holds: the sample count, the solver, every hyperparameter's
-    # name and each parameter's range over the grid
-    for word in ("300", "exact", *data["hyperparameters"]):
-        assert word in out
-    for name, values in data["theta"].items():
-        assert f"theta {name + ':':<19s}{cli._range(values)}" in out
+    # what is printed is the identification rendering itself; read back, its numbers are those of
+    # the JSON the command wrote (to_json: a separate path from the same fit)
+    assert seen["ident"].summary() in out
+    assert f"fitted of {data['n']} samples" in out and "solver exact" in out
+    lines = {line.split()[0]: line.split() for line in out.splitlines() if line.startswith("    ")}
+    for name, value in data["hyperparameters"].items():
+        assert float(lines[name][1]) == pytest.approx(value, rel=1e-5), name
+    for name in ("velocity", "acceleration"):     # constants: the same value on every grid point
+        assert float(lines[name][1]) == pytest.approx(data["theta"][name][0], rel=1e-5), name
+    lml = [line for line in out.splitlines() if "log marginal likelihood" in line]
+    assert float(lml[0].split("likelihood")[1].split()[0]) == pytest.approx(data["log_marginal_likelihood"], rel=1e-7)
+    fit = [line for line in out.splitlines() if line.startswith("  fit: normalised residual ")]
+    assert float(fit[0].split()[3]) == pytest.approx(data["fit_quality"]["normalised_residual"], rel=0.05)
 
 
 def test_identify_default_solver_is_scalable(monkeypatch, data_file, capsys):

@@ -236,53 +236,6 @@ class _Outputs(StagedFiles):
 
 
 # --------------------------------------------------------------------------
-# formatting helpers
-# --------------------------------------------------------------------------
-
-
-def _num(value, fmt: str = ".3g") -> str:
-    try:
-        return format(float(value), fmt)
-    except (TypeError, ValueError):
-        return "n/a"
-
-
-def _table(header: Sequence[str], rows: Sequence[Sequence[str]]) -> str:
-    widths = [max(len(str(h)), *(len(str(r[k])) for r in rows)) if rows else len(str(h))
-              for k, h in enumerate(header)]
-    lines = ["  ".join(str(h).ljust(w) for h, w in zip(header, widths)).rstrip()]
-    lines.append("  ".join("-" * w for w in widths))
-    for r in rows:
-        lines.append("  ".join(str(c).ljust(w) for c, w in zip(r, widths)).rstrip())
-    return "\n".join(lines)
-
-
-def _range(values) -> str:
-    try:
-        arr = np.asarray(values, dtype=float).ravel()
-    except (TypeError, ValueError):
-        return "n/a"
-    if arr.size == 0:
-        return "n/a"
-    lo, hi = float(arr.min()), float(arr.max())
-    if lo == hi or abs(hi - lo) <= 1e-12 * max(abs(lo), abs(hi)):
-        return _num(lo, ".6g")
-    return f"{_num(lo, '.6g')} .. {_num(hi, '.6g')}"
-
-
-def _fmt_params(params) -> str:
-    if not isinstance(params, Mapping) or not params:
-        return ""
-    parts = []
-    for k, v in params.items():
-        if isinstance(v, (int, float, np.integer, np.floating)) and not isinstance(v, bool):
-            parts.append(f"{k}={_num(v, '.4g')}")
-        elif isinstance(v, str):
-            parts.append(f"{k}={v}")
-    return ", ".join(parts)
-
-
-# --------------------------------------------------------------------------
 # commands
 # --------------------------------------------------------------------------
 
@@ -290,57 +243,23 @@ def _fmt_params(params) -> str:
 def cmd_benchmark(args) -> int:
     outputs = _Outputs()
     json_path = outputs.declare("--json", args.json)
-    from lpvff.studies.benchmark import run_benchmark
+    from lpvff.studies import benchmark
 
     progress = Progress(quiet=args.quiet)
     with progress.stage("benchmark: simulate, identify, three closed loops"):
-        result = _as_mapping(run_benchmark())
+        result = benchmark.run()
     progress.done()
-    text = _json_text(result)
+    text = _json_text(result.to_dict())
     try:
         if json_path:
             outputs.stage_text(json_path, text)
         outputs.commit()
     finally:
         outputs.discard()
-
-    rms = result.get("rms") or {}
-    paper = result.get("paper_rms") or {}
-    rows = []
-    for key in dict.fromkeys([*rms, *paper]):
-        ours, ref = rms.get(key), paper.get(key)
-        ratio = _num(float(ours) / float(ref), ".3g") if _finite(ours) and _finite(ref) and float(ref) else "n/a"
-        rows.append([key, _num(ours), _num(ref), ratio])
-    print("closed-loop tracking error (paper, Section 5)")
-    print(_table(["approach", "RMS [m]", "paper RMS [m]", "ratio"], rows))
-    print(f"theta3 max relative error: {_num(result.get('theta3_max_relative_error'))}")
+    print(result.summary())
     if json_path:
         print(f"wrote {json_path}")
     return EXIT_OK
-
-
-def _as_mapping(result):
-    if not isinstance(result, Mapping) and callable(getattr(result, "to_dict", None)):
-        result = result.to_dict()
-    if not isinstance(result, Mapping):
-        raise LpvffError(f"internal: expected a dict result, got {type(result).__name__}")
-    return result
-
-
-def _finite(v) -> bool:
-    try:
-        return math.isfinite(float(v))
-    except (TypeError, ValueError):
-        return False
-
-
-def _weak_text(result) -> str:
-    """``"a-b, c-d"``: the rho intervals where a term is weakly excited (one scheduling variable)."""
-    parts = []
-    for name, ranges in (result.get("weakly_excited") or {}).items():
-        for lo, hi in ranges:
-            parts.append(f"{lo:.4g}-{hi:.4g}" + (f" ({name})" if name != "snap" else ""))
-    return ", ".join(parts)
 
 
 def _warn(prog: str, message: str) -> None:
@@ -371,17 +290,16 @@ def cmd_identify(args) -> int:
         ident, result = identify_record(record, spec=spec, solver=args.solver, method=args.method,
                                         noise_model=args.noise_model)
     progress.done()
-    result = dict(_as_mapping(result))
-    result["faults"] = faults.as_dict()
+    result = {**result, "faults": faults.as_dict()}
     _check_sign(args.data, spec, result)
     coarse = [f for f in faults.of("quantisation", "u") if f.action == "warned"]
     if args.strict and coarse:
         raise LpvffError(f"{coarse[0].message}; its rounding noise is not in the noise model, so the band "
                          "would not be honest; nothing written (--strict)")
-    quality = result.get("fit_quality") or {}
-    if args.strict and quality and not quality.get("describes_data", True):
+    quality = result["fit_quality"]
+    if args.strict and not quality["describes_data"]:
         raise LpvffError(f"{args.data}: the model does not describe the data (normalised residual "
-                         f"{_num(quality.get('normalised_residual'))}, whiteness {_num(quality.get('whiteness'), '.2f')}); "
+                         f"{quality['normalised_residual']:.3g}, whiteness {quality['whiteness']:.2f}); "
                          "nothing written (--strict)")
     text = _json_text(result)
     try:
@@ -396,36 +314,13 @@ def cmd_identify(args) -> int:
     finally:
         outputs.discard()
 
-    theta = result.get("theta", {}) or {}
-    print(f"identified feedforward from {args.data}: {', '.join(t.name for t in spec.terms)}")
-    print(f"  samples n:                {result.get('n', record.n)}")
-    print(f"  solver:                   {result.get('solver', args.solver)}")
-    hp = _fmt_params(result.get("hyperparameters"))
-    if hp:
-        print(f"  hyperparameters:          {hp}")
-    if "log_marginal_likelihood" in result:
-        print(f"  log marginal likelihood:  {_num(result['log_marginal_likelihood'], '.6g')}")
-    for name in theta:
-        print(f"  theta {name + ':':<19s}{_range(theta.get(name, []))}")
-    method = result.get("method") or {}
-    if method.get("name") == "lowpass":
-        print(f"  noise handling:           same low-pass on w and y at {_num(method.get('cutoff_hz'), '.3g')} Hz, "
-              f"every {method.get('decimation')}-th sample (position noise {_num(method.get('noise_std'), '.2g')} m)")
-    if int(method.get("experiments", 1)) > 1:
-        print(f"  experiments:              {method['experiments']} (integrals and filters restart at each)")
-    if quality:
-        print(f"  fit quality:              normalised residual {_num(quality.get('normalised_residual'), '.2g')}, "
-              f"whiteness {_num(quality.get('whiteness'), '.2f')}")
-    weak = _weak_text(result)
-    if weak:
-        print(f"  weakly excited rho:       {weak}: the record hardly excites the term there, so theta "
-              f"is the prior's interpolation (chapter 6)")
+    print(ident.summary())
     for line in faults.warnings:
         _warn("lpvff identify", line)
-    if quality and not quality.get("describes_data", True):
+    if not quality["describes_data"]:
         _warn("lpvff identify", f"{args.data}: the model does not describe the data: the residual is "
-              f"{_num(quality.get('normalised_residual'), '.2g')} of w and not white (whiteness "
-              f"{_num(quality.get('whiteness'), '.2f')}); an effect may be missing (try diagnose), or the record "
+              f"{quality['normalised_residual']:.2g} of w and not white (whiteness "
+              f"{quality['whiteness']:.2f}); an effect may be missing (try diagnose), or the record "
               "joins experiments (give them an 'experiment' column, or try --noise-model increments)")
     for p in (json_path, plot_path):
         if p:

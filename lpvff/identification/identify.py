@@ -119,10 +119,12 @@ class Processing:
     experiments: int = 1
     equations: int | None = None      # equations fitted when they are not the samples (instrumental variables)
     noise_model: str = "w"            # white equation error on w ("w") or on its n-th increment ("increments")
+    samples: int | None = None        # samples of the record (before decimation and trimming)
 
     def to_dict(self) -> dict:
         return {"name": self.method, "cutoff_hz": self.cutoff_hz, "decimation": int(self.decimation),
                 "fitted_samples": int(self.sample_index.size), "noise_std": float(self.noise_std),
+                **({"samples": int(self.samples)} if self.samples is not None else {}),
                 "experiments": int(self.experiments), "noise_model": self.noise_model,
                 **({"equations": int(self.equations)} if self.equations is not None else {})}
 
@@ -193,15 +195,18 @@ class Identification:
         """The identification as text, as a statsmodels result prints itself: the spec and the
         processing, the evidence, every tuned hyperparameter, and each parameter: a constant with its
         posterior standard deviation, a function with its range over the fitted samples (over the
-        position's range for a term over ``y``)."""
+        position's range for a term over ``y``); then the fit's check of itself (:func:`fit_quality`)
+        and where the record hardly excites a term (:func:`weakly_excited`)."""
         est, p = self.estimator, self.processing
         noise = "the increments of w (the force)" if p.noise_model == "increments" else "w"
         filt = f", low-pass at {p.cutoff_hz:.4g} Hz" if p.cutoff_hz else ""
+        of = f" of {p.samples} samples" if p.samples is not None else ""
         lines = [f"Identification of {', '.join(t.name for t in self.spec.terms)} "
                  f"(integrations {self.spec.integrations}; white error on {noise})",
                  f"  processing: {p.method}{filt}, "
-                 f"{'every sample' if p.decimation == 1 else f'every {p.decimation}th sample'}, "
-                 f"{p.sample_index.size} fitted, {p.experiments} experiment(s)",
+                 f"{'every sample' if p.decimation == 1 else f'every {p.decimation}-th sample'}, "
+                 f"{p.sample_index.size} fitted{of}, {p.experiments} experiment(s)"
+                 + (f", position noise {p.noise_std:.2g} m" if p.noise_std else ""),
                  f"  solver {est.solver}; log marginal likelihood {est.log_marginal_likelihood_physical():.8g} nats",
                  "  hyperparameters:"]
         lines += [f"    {k:30s} {v:.6g}" for k, v in est.hyperparameters().items()]
@@ -219,6 +224,16 @@ class Identification:
                 else:
                     value = f"{float(np.min(mean)):.6g} .. {float(np.max(mean)):.6g} over {term.over}"
                 lines.append(f"    {c:30s} {value}{role}")
+        q = fit_quality(self)
+        verdict = "describes the data" if q["describes_data"] else \
+            "does NOT describe the data: an effect may be missing (diagnose finds it)"
+        lines.append(f"  fit: normalised residual {q['normalised_residual']:.2g} of w, whiteness "
+                     f"{q['whiteness']:.2f}: the model {verdict}")
+        if np.ndim(self.rho) == 1:
+            weak = [f"{c} at rho {lo:.4g} .. {hi:.4g}" for c, (_, ranges) in weakly_excited(self).items()
+                    for lo, hi in ranges]
+            if weak:
+                lines.append(f"  weakly excited: {', '.join(weak)}: theta there is the prior's interpolation")
         return "\n".join(lines)
 
     def grid(self, n: int = 101) -> np.ndarray:
@@ -433,7 +448,7 @@ def identify(t, u, y, rho, *, spec: ModelSpec | None = None, experiment=None, me
     idx = np.concatenate(idx)
     q_used = int(np.median(np.diff(idx))) if idx.size > 1 else 1
     proc = Processing(method, float(cutoff), q_used if method == "lowpass" else 1, sig, idx, len(parts),
-                      noise_model=noise_model)
+                      noise_model=noise_model, samples=t.size)
     reg = {c: np.concatenate(v) for c, v in REG.items()}
     reg.update(_sources(spec, t, rho, parts, positions, chains))
     if increments:
@@ -596,10 +611,10 @@ def _fit_raw(spec, t, y, rho, w, parts, cutoff, sig, solver, kernels, n_restarts
             keeps.append(keep)
         blocks = tuple((s.start, s.stop, keep, signals.sample_time(t[s])) for s, keep in zip(parts, keeps))
         idx = np.concatenate([s.start + b[2] for s, b in zip(parts, blocks)])
-        proc = Processing("raw", cutoff, 1, sig, idx, len(parts), noise_model="increments")
+        proc = Processing("raw", cutoff, 1, sig, idx, len(parts), noise_model="increments", samples=t.size)
         return _fit_increments(spec, rho, reg, w, IncrementOperator(blocks, n), proc, _rho_range(rho), kernels,
                                n_restarts, random_state, integrate=False, noisy=False)
-    proc = Processing("raw", cutoff, 1, sig, np.arange(t.size), len(parts))
+    proc = Processing("raw", cutoff, 1, sig, np.arange(t.size), len(parts), samples=t.size)
     return _fit(spec, rho, reg, w, proc, _rho_range(rho), solver, kernels, n_restarts, random_state,
                 integrate=False, noisy=False)
 
@@ -746,6 +761,21 @@ def _weak_ranges(rho, excitation_values) -> list:
     return out
 
 
+def weakly_excited(ident: Identification, rho_grid=None) -> dict:
+    """``{column: (excitation on the grid, [[lo, hi], ...])}`` for every rho-dependent (SE) w-domain term of a
+    one-dimensional rho: its :func:`excitation` on ``rho_grid`` (default ``ident.grid(101)``) and the
+    intervals where it is below :data:`WEAK_EXCITATION`, where theta is the prior's interpolation."""
+    rho = ident.grid(101) if rho_grid is None else np.asarray(rho_grid, dtype=float)
+    over_y = {c for term in ident.spec.terms if term.over == "y" for c in term.columns}
+    forced = {term.name for term in ident.spec.terms if term.where == "force"}
+    out = {}
+    for c in ident.spec.columns:
+        if isinstance(ident.estimator.kernels_.get(c), SquaredExponential) and c not in forced | over_y:
+            e = excitation(ident, c, rho)
+            out[c] = (e, _weak_ranges(rho, e))
+    return out
+
+
 def to_json(ident: Identification, n: int | None = None) -> dict:
     """The ``identify`` command's JSON (the contract's keys) and the model file's ``model`` section.
 
@@ -770,11 +800,10 @@ def to_json(ident: Identification, n: int | None = None) -> dict:
         for c in on_rho:
             m, sd = ident.theta(c, rho, return_std=True)
             out["theta"][c], out["theta_std"][c] = m.tolist(), sd.tolist()
-        forced = {term.name for term in ident.spec.terms if term.where == "force"}
-        exc = {c: excitation(ident, c, rho) for c in on_rho
-               if isinstance(est.kernels_.get(c), SquaredExponential) and c not in forced}
+        weak = weakly_excited(ident, rho)
+        exc = {c: e for c, (e, _) in weak.items()}
         out["excitation"] = {c: e.tolist() for c, e in exc.items()}
-        out["weakly_excited"] = {c: _weak_ranges(rho, e) for c, e in exc.items()}
+        out["weakly_excited"] = {c: ranges for c, (_, ranges) in weak.items()}
         if "snap" in exc:
             out["snap_excitation"] = exc["snap"].tolist()
     else:

@@ -130,5 +130,6 @@ def identify_iv(t, u, y, rho, r, *, n_filters: int = 3, filter_hz: float = 3.0, 
         sn2 = max(signals.noise_std(y) ** 2 / np.mean((T @ w) ** 2), 1e-30)
         est = fit(T, {b.name: b.kernel for b in est.blocks}, sn2)
     mixture = integrate_length_scale(est, rho, reg, w, "snap", n_grid=LENGTH_SCALE_GRID) if integrate else None
-    proc = Processing("iv", None, 1, signals.noise_std(y), np.arange(t.size), equations=int(U.shape[1]))
+    proc = Processing("iv", None, 1, signals.noise_std(y), np.arange(t.size), equations=int(U.shape[1]),
+                      samples=t.size)
     return Identification(spec, est, mixture, proc, (float(rho.min()), float(rho.max())), rho, w, reg)

@@ -93,8 +93,12 @@ class BenchmarkSettings:
         return Trajectory(breaks=breaks, snap=snap, initial=(self.rho_start, 0.0, 0.0, 0.0), durations=durations)
 
 
-@dataclass
+@dataclass(frozen=True)
 class BenchmarkResult:
+    """The Section 5 example, run: the settings, the simulated identification record, the identified
+    model, the three feedforwards and their closed-loop runs (and the runs with the true parameters).
+    :meth:`to_dict` is the ``benchmark`` command's JSON, :meth:`summary` its table."""
+
     settings: BenchmarkSettings
     plant: TwoMassSpringDamper
     trajectory: Trajectory
@@ -112,6 +116,19 @@ class BenchmarkResult:
         est = self.model.theta("snap", rho)
         true = self.plant.theta_snap(rho)
         return float(np.max(np.abs(est - true) / np.abs(true)))
+
+    def summary(self) -> str:
+        """The RMS table (ours, the paper's and their ratio per approach) and theta3's largest error."""
+        rms = self.rms()
+        rows = [[k, f"{v:.3g}", f"{PAPER_RMS[k]:.3g}", f"{v / PAPER_RMS[k]:.3g}"] for k, v in rms.items()]
+        header = ["approach", "RMS [m]", "paper RMS [m]", "ratio"]
+        widths = [max(len(h), *(len(r[j]) for r in rows)) for j, h in enumerate(header)]
+        lines = ["closed-loop tracking error (paper, Section 5)",
+                 "  ".join(h.ljust(w) for h, w in zip(header, widths)).rstrip(),
+                 "  ".join("-" * w for w in widths)]
+        lines += ["  ".join(c.ljust(w) for c, w in zip(r, widths)).rstrip() for r in rows]
+        lines.append(f"theta3 max relative error: {self.theta3_relative_error():.3g}")
+        return "\n".join(lines)
 
     def to_dict(self) -> dict:
         s = self.settings
@@ -147,8 +164,3 @@ def run(settings: BenchmarkSettings | None = None, *, with_true: bool = True) ->
     runs = {name: simulate(traj, ff, **sim) for name, ff in ffs.items()}
     true_runs = {name: simulate(traj, ff, **sim) for name, ff in true_ffs.items()} if with_true else {}
     return BenchmarkResult(s, plant, traj, data, model, ffs, runs, true_runs)
-
-
-def run_benchmark() -> dict:
-    """The ``benchmark`` command's JSON."""
-    return run().to_dict()
