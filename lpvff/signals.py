@@ -136,6 +136,33 @@ def second_derivative(t, x) -> np.ndarray:
     return d2
 
 
+def advance(t, x, delay: float) -> np.ndarray:
+    """``x(t + delay)`` from the samples ``x`` (along the first axis), by a cubic spline through them
+    (not-a-knot: exact for a cubic), the ends held; a negative ``delay`` retards.  The one fractional
+    shift of sampled signals: a model's ``delay`` applied to the measured output's regressors
+    (:func:`lpvff.model.spec.regressors`) and to a sampled reference
+    (:meth:`lpvff.model.spec.Reference.shifted`).
+
+    Two other delays in the package are not shifts of samples, and stay apart on purpose:
+
+    * :class:`lpvff.model.spec.SampledFeedforward` (the simulator's feedforward) is handed the exact
+      derivatives of the reference (``r`` to its fourth derivative) at each integration stage's
+      instant, not samples on a grid; its delay is the Taylor series in those derivatives
+      (``_taylor_shift``), exact for the piecewise-quartic reference within a piece, with no
+      neighbouring samples to interpolate.
+    * :func:`lpvff.systems.simulation.simulate` with ``input_delay`` reads the plant's late input
+      from the history of commands that the integrator fills as it goes (linear interpolation on the
+      half-step grid): causal, since the later samples a spline would need do not exist yet.
+    """
+    x = np.asarray(x, dtype=float)
+    if not delay:
+        return x
+    from scipy.interpolate import CubicSpline      # as scipy.signal in lowpass: imported when used
+
+    t = np.asarray(t, dtype=float)
+    return CubicSpline(t, x, axis=0)(np.clip(t + delay, t[0], t[-1]))
+
+
 # ------------------------------------------------------------ noise level
 def noise_std(y, order: int = 4) -> float:
     """Standard deviation of white measurement noise in ``y`` from its ``order``-th differences.

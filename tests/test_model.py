@@ -321,3 +321,28 @@ def test_a_disturbance_at_a_fixed_frequency_is_a_nuisance_term():
     assert ident.theta("dist_cos", g[:1])[0] == pytest.approx(-0.05 * np.sin(0.4), rel=0.01)
     ref = Reference(record.t, np.array([record.r, *np.zeros((4, record.n))]), np.array([record.rho] * 3))
     assert "dist" not in ident.model.force(ref)
+
+
+def test_the_two_delays_each_exact_where_they_are_used():
+    """A model's delay is applied two ways (lpvff.signals.advance says why): a sampled reference is
+    shifted by the cubic spline through its samples, the simulator's exact derivatives by their
+    Taylor series. Against the trajectory itself at t + d: the Taylor shift is exact (to rounding)
+    wherever no snap switch lies between t and t + d, and only there (across a switch it is off by
+    1 % in the jerk); the spline is accurate on r everywhere (1e-11 of its range) but not exact on the
+    derivative rows, which a sampled reference takes from differences anyway."""
+    from lpvff.model.spec import _taylor_shift
+    from lpvff.systems.trajectory import Bounds, point_to_point
+
+    Ts, d = 1e-3, 2.5e-3
+    traj = point_to_point(0.3, Bounds(0.5, 1, 4, 16), Ts=Ts, start=0.2)
+    t = np.arange(int(round(traj.duration / Ts)) + 1) * Ts
+    R, exact = traj(t, 4), traj(np.minimum(t + d, t[-1]), 4)
+    b = np.asarray(traj.breaks)
+    clear = ~np.any((b[None, :] > t[:, None]) & (b[None, :] <= t[:, None] + d), axis=1)
+    scale = np.max(np.abs(R), axis=1)[:, None]
+    taylor = np.abs(_taylor_shift(R, d) - exact) / scale
+    assert np.max(taylor[:, clear]) < 1e-14
+    assert np.max(taylor[3, ~clear]) > 1e-3
+    spline = np.abs(Reference(t, R, R[:3]).shifted(d).R - exact) / scale
+    assert np.max(spline[0]) < 1e-11 and np.max(spline[2]) < 1e-5
+    assert np.max(spline[2, clear]) > 1e3 * np.max(taylor[2, clear])

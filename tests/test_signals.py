@@ -47,3 +47,22 @@ def test_lowpass_equals_scipys_sosfiltfilt_bit_for_bit():
         for cutoff, order in ((10.0, 4), (123.0, 2), (3.3, 6)):
             sos = sps.butter(order, cutoff, fs=1e3, output="sos")
             np.testing.assert_array_equal(lowpass(t, x, cutoff, order), sps.sosfiltfilt(sos, x))
+
+
+def test_advance_is_exact_for_a_cubic_and_holds_the_ends():
+    """signals.advance (the one shift of samples): a cubic spline reproduces a cubic, so inside the
+    record x(t + d) is exact; beyond its end the last sample is held; a negative delay retards; the
+    columns of a 2-D signal are shifted independently."""
+    t = np.linspace(0, 1, 101)
+    x = 2 * t**3 - t**2 + 0.5 * t - 0.1
+    d = 0.0237                                    # not a multiple of the 0.01 s sample time
+    inside = t + d <= 1
+    exact = 2 * (t + d) ** 3 - (t + d) ** 2 + 0.5 * (t + d) - 0.1
+    assert np.allclose(signals.advance(t, x, d)[inside], exact[inside], rtol=0, atol=1e-12)
+    assert np.allclose(signals.advance(t, x, d)[~inside], x[-1], rtol=0, atol=1e-12)
+    back, late = signals.advance(t, x, -d), t >= d
+    assert np.allclose(back[late], (2 * (t - d) ** 3 - (t - d) ** 2 + 0.5 * (t - d) - 0.1)[late], atol=1e-12)
+    both = signals.advance(t, np.column_stack([x, np.sin(5 * t)]), d)
+    assert np.array_equal(both[:, 0], signals.advance(t, x, d))
+    assert np.allclose(both[:, 1], signals.advance(t, np.sin(5 * t), d), rtol=0, atol=1e-15)
+    assert np.array_equal(signals.advance(t, x, 0.0), x)

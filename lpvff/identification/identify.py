@@ -56,6 +56,7 @@ LENGTH_SCALE_GRID = 13
 WEAK_EXCITATION = 0.1
 """Where a term's information density is below this fraction of its peak, theta rests on the prior."""
 NUISANCE = "nuisance_offset"
+"""Name (prefix) of the constant nuisance column of an experiment (see :func:`nuisance_kernel`)."""
 STICK_FRACTION = 0.02
 """With friction terms and the increments noise model, samples slower than this fraction of the peak
 speed are not fitted: in the stick/creep regime the friction force is set by the loop, not by the
@@ -65,6 +66,13 @@ velocity (the inverse-model practice of the EMPS benchmark)."""
 def _moving(t, x, fraction: float = STICK_FRACTION) -> np.ndarray:
     v = np.abs(signals.derivative(t, x, 1))
     return v >= fraction * max(float(v.max()), 1e-300)
+
+
+def nuisance_kernel() -> ConstantKernel:
+    """The prior of a :data:`NUISANCE` offset column, in the estimator's normalised units: a small
+    start (1e-6: what the noisy origin leaves is small against w) and a range over 22 decades, so that
+    the evidence can switch it off or let it take what it must."""
+    return ConstantKernel(1e-6, (1e-16, 1e6))
 
 
 def paper_regressors(t, y, cutoff: float | None = None) -> dict:
@@ -632,7 +640,7 @@ def _fit(spec, rho, reg, w, proc, rho_range, solver, kernels, n_restarts, random
     position_range = _position_range(spec, np.concatenate(over_y)) if over_y else None
     for c in reg:
         if c.startswith(NUISANCE) and c not in ks:
-            ks[c] = ConstantKernel(1e-6, (1e-16, 1e6))
+            ks[c] = nuisance_kernel()
     ks = {c: k for c, k in ks.items() if c in reg}
     missing = [c for c in reg if c not in ks]
     if missing:

@@ -33,8 +33,7 @@ from lpvff.gp.basis import HilbertBasis
 from lpvff.errors import DataError
 from lpvff.gp.estimator import KernelEstimator, integrate_length_scale
 from lpvff.identification.identify import (LENGTH_SCALE_GRID, NUISANCE, Identification, Processing, default_kernels,
-                             paper_regressors)
-from lpvff.gp.kernels import ConstantKernel
+                                           nuisance_kernel, paper_regressors)
 from lpvff.model.spec import ModelSpec
 
 
@@ -112,7 +111,7 @@ def identify_iv(t, u, y, rho, r, *, n_filters: int = 3, filter_hz: float = 3.0, 
     reg = paper_regressors(t, y)
     reg[NUISANCE] = np.ones(t.size)
     spec = ModelSpec.paper()
-    kernels = dict(kernels or {**default_kernels(rho, spec), NUISANCE: ConstantKernel(1e-6, (1e-16, 1e6))})
+    kernels = dict(kernels or {**default_kernels(rho, spec), NUISANCE: nuisance_kernel()})
     basis = HilbertBasis.for_data(rho, float(np.ptp(rho)) / 2, accuracy=2.0)
     Z = instrument_matrix(t, rho, reference_instruments(t, r, n_filters, filter_hz), basis)
     U, s, _ = linalg.svd(Z, full_matrices=False, check_finite=False)

@@ -47,7 +47,6 @@ from math import comb, factorial
 from typing import Mapping
 
 import numpy as np
-from scipy.interpolate import CubicSpline
 
 from lpvff import signals
 from lpvff.gp import functions
@@ -432,13 +431,6 @@ def nfold_integral(t, f, n: int) -> np.ndarray:
     raise LpvffError(f"integrations must be 1 or 2, got {n}")
 
 
-def _shift(t, x, delay: float) -> np.ndarray:
-    if not delay:
-        return np.asarray(x, dtype=float)
-    tt = np.clip(np.asarray(t, dtype=float) + delay, t[0], t[-1])
-    return CubicSpline(t, x)(tt)
-
-
 def regressors(spec: ModelSpec, t, x, *, smooth: np.ndarray | None = None, origin: float | None = None) -> dict:
     """The w-domain regressors ``psi_i x`` of every parameter of ``spec`` on one experiment.
 
@@ -449,8 +441,8 @@ def regressors(spec: ModelSpec, t, x, *, smooth: np.ndarray | None = None, origi
     are measured from ``origin`` (default: the first sample of ``x``).
     """
     t = np.asarray(t, dtype=float)
-    x = _shift(t, x, spec.delay)
-    xs = x if smooth is None else _shift(t, smooth, spec.delay)
+    x = signals.advance(t, x, spec.delay)
+    xs = x if smooth is None else signals.advance(t, smooth, spec.delay)
     x0 = float(x[0]) if origin is None else float(origin)
     dev = x - x0
     devs = xs - x0
@@ -482,7 +474,7 @@ def force_sources(spec: ModelSpec, t, x, rho, *, smooth: np.ndarray | None = Non
     Constant force-placed terms need no source: :func:`regressors` gives their column.
     """
     t = np.asarray(t, dtype=float)
-    xs = _shift(t, x if smooth is None else smooth, spec.delay)
+    xs = signals.advance(t, x if smooth is None else smooth, spec.delay)
     v = None
     out = {}
     for term in spec.terms:
@@ -534,11 +526,11 @@ class Reference:
         return self.P[0]
 
     def shifted(self, delay: float) -> "Reference":
-        """The reference ``delay`` seconds ahead (cubic splines; the edges are held)."""
+        """The reference ``delay`` seconds ahead (:func:`lpvff.signals.advance`; the edges are held)."""
         if not delay:
             return self
-        R = np.array([_shift(self.t, x, delay) for x in self.R])
-        P = np.array([np.apply_along_axis(lambda c: _shift(self.t, c, delay), 0, p) for p in self.P])
+        R = np.array([signals.advance(self.t, x, delay) for x in self.R])
+        P = np.array([signals.advance(self.t, p, delay) for p in self.P])
         return Reference(self.t, R, P)
 
 
@@ -895,7 +887,9 @@ class SampledFeedforward:
 
 
 def _taylor_shift(D, delay: float) -> np.ndarray:
-    """Rows ``x, x', x'', ...`` at ``t + delay`` from the rows at ``t`` (Taylor series in the rows given)."""
+    """Rows ``x, x', x'', ...`` at ``t + delay`` from the rows at ``t`` (Taylor series in the rows given):
+    the delay of exact derivatives at arbitrary instants (why it is not :func:`lpvff.signals.advance`:
+    see there)."""
     out = np.zeros_like(D)
     for k in range(D.shape[0]):
         for j in range(k, D.shape[0]):

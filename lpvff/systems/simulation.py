@@ -131,7 +131,8 @@ def simulate(trajectory, feedforward=None, *, plant: TwoMassSpringDamper | None 
     history = np.zeros((2 * n_steps + 3, n_real)) if input_delay > 0 else None
 
     def delayed(index_half: float) -> np.ndarray:
-        """Command at (half-step index - delay) by linear interpolation; zero before the start."""
+        """Command at (half-step index - delay) by linear interpolation; zero before the start (causal:
+        why this is not lpvff.signals.advance, see there)."""
         pos = index_half - delay_half_steps
         if pos <= 0:
             return np.zeros(n_real)
