@@ -329,15 +329,18 @@ def test_identify_failure_keeps_existing_output(monkeypatch, data_file, tmp_path
     assert listing(tmp_path) == ["data.csv", "model.json"]
 
 
-def test_identify_refuses_constant_rho(monkeypatch, tmp_path, capsys):
+@pytest.mark.parametrize("command", ["identify", "diagnose"])
+def test_identify_and_diagnose_refuse_constant_rho(monkeypatch, tmp_path, capsys, command):
     cols = make_columns()
     cols["rho"][:] = 0.5
     path = tmp_path / "flat.npz"
     save_record(path, cols)
     called = []
-    install(monkeypatch, identify_record=lambda *a, **k: called.append(1))
-    assert main(["identify", str(path)]) == 2
-    assert "'rho'" in one_error_line(capsys.readouterr().err, "identify")
+    install(monkeypatch, **{"identify_record" if command == "identify" else "diagnose":
+                            lambda *a, **k: called.append(1)})
+    assert main([command, str(path)]) == 2
+    line = one_error_line(capsys.readouterr().err, command)
+    assert "column 'rho' has (almost) no spread" in line and str(path) in line
     assert called == []
 
 

@@ -301,6 +301,36 @@ def test_constant_y_refused_and_constant_r_warned(clean):
     assert [f.column for f in report.of("constant")] == ["r"]
 
 
+def test_one_judgement_of_constant_columns_and_one_verdict_on_rho(clean, tmp_path):
+    """Every column is judged constant by one rule (lpvff.data.io.constant_value: a range within 1e-9
+    of the magnitude): the same nearly constant column (1e6 + 1e-7 k: rounding, not a signal) is
+    refused as y or u, warned about as r, and as rho refused in one line naming it for identify and
+    diagnose (also a dimension of several), warned about in a reference."""
+    rec = clean[SIGMA]
+    flat = 1e6 + 1e-7 * np.arange(rec.n)
+    for name in ("y", "u"):
+        with pytest.raises(DataError, match=rf"column '{name}' is constant \(1e\+06\)") as info:
+            screen(with_(rec, **{name: flat}))
+        assert "\n" not in str(info.value)
+    path = tmp_path / "flat_u.npz"
+    save_record(path, with_(rec, u=flat))
+    with pytest.raises(DataError, match=r"column 'u' is constant \(1e\+06\); the record has no excitation"):
+        load_record(path)
+    _, report = screen(with_(rec, r=flat), purpose="identify")
+    assert [(f.column, f.action) for f in report.of("constant")] == [("r", "warned")]
+    for purpose in ("identify", "diagnose"):
+        with pytest.raises(DataError, match=rf"column 'rho' has \(almost\) no spread.*cannot {purpose}") as info:
+            screen(with_(rec, rho=flat), purpose=purpose)
+        assert "\n" not in str(info.value)
+        with pytest.raises(DataError, match="column 'rho_2' has"):
+            screen(with_(rec, rho=np.column_stack([rec.rho, np.full(rec.n, 0.5)])), purpose=purpose)
+    _, report = screen(with_(rec, rho=flat).reference(), purpose="reference")
+    assert [(f.column, f.action) for f in report.of("constant")] == [("rho", "warned")]
+    # a column that moves by more than the rounding of its value is not constant
+    _, report = screen(with_(rec, r=rec.r + 1e-6 * np.arange(rec.n)), purpose="identify")
+    assert report.of("constant") == []
+
+
 def test_reference_purpose_checks_only_time_and_constants(clean):
     ref = clean[SIGMA].reference()
     out, report = screen(ref, purpose="reference")

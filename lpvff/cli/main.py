@@ -26,8 +26,8 @@ from collections.abc import Mapping, Sequence
 import numpy as np
 
 from lpvff import __version__
-from lpvff.data.io import (Record, StagedFiles, check_json_depth, check_output_path, check_rho_spread,
-                          load_record, load_reference, write_csv)
+from lpvff.data.io import (Record, StagedFiles, check_json_depth, check_output_path, load_record, load_reference,
+                          write_csv)
 from lpvff.errors import DataError, LpvffError
 from lpvff.data.faults import screen
 from lpvff.identification.identify import identify_record
@@ -280,7 +280,6 @@ def cmd_identify(args) -> int:
         record = load_record(args.data)
     with progress.stage(f"screening {args.data} for faults"):
         record, faults = screen(record, purpose="identify")
-    check_rho_spread(record, "identify")
     cluster = contextlib.nullcontext()
     if args.workers is not None or args.scheduler is not None:
         from lpvff.gp.distributed import reduction_on
@@ -470,7 +469,6 @@ def cmd_diagnose(args) -> int:
     plot_path = outputs.declare("--plot", args.plot)
 
     record, faults = screen(load_record(args.data), purpose="diagnose")
-    check_rho_spread(record, "diagnose")
     validation, vfaults = screen(load_record(args.validation), purpose="diagnose") if args.validation else (None, None)
     if args.reference:
         reference = load_reference(args.reference)

@@ -9,8 +9,10 @@ a careful engineer would do:
     likely cause, t written in milliseconds (or microseconds, or as a sample
     index), is named.
 ``constant`` (refused / warned)
-    a constant ``y`` (no motion: encoder not connected) or ``u`` is refused, a
-    constant ``r`` or ``rho`` dimension warned about.
+    a constant ``y`` (no motion: encoder not connected) or ``u`` is refused, and
+    so is a ``rho`` dimension that is constant or takes too few values (for
+    identify and diagnose; warned about in a reference); a constant ``r`` is
+    warned about. One judgement of constancy: :func:`lpvff.data.io.constant_value`.
 ``glitch`` (repaired / refused)
     an isolated outlier of 1 to :data:`MAX_GLITCH_WIDTH` samples in ``y`` or
     ``u``. Detection: the leave-one-out residual of a local cubic,
@@ -69,7 +71,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from lpvff.data.io import BLOCK, EXPERIMENT, Record, quantisation_step
+from lpvff.data.io import (BLOCK, EXPERIMENT, Record, check_rho_spread, column_range, constant_value,
+                           quantisation_step, refuse_constant)
 from lpvff.errors import DataError
 
 __all__ = ["Finding", "FaultReport", "screen", "find_glitches_and_joins", "FAULTS", "ACTIONS",
@@ -208,8 +211,7 @@ def _rows_text(rows: Sequence[int], limit: int = 8) -> str:
 
 
 def _range(x: np.ndarray) -> float:
-    lo = min(float(np.min(x[a:a + BLOCK])) for a in range(0, x.size, BLOCK))
-    hi = max(float(np.max(x[a:a + BLOCK])) for a in range(0, x.size, BLOCK))
+    lo, hi = column_range(x)
     return hi - lo
 
 
@@ -620,22 +622,24 @@ def _check_time_unit(record: Record) -> None:
 
 
 def _constant(record: Record, purpose: str, findings: list[Finding]) -> None:
+    """Constant columns, judged once (:func:`lpvff.data.io.constant_value`): a constant ``y`` or ``u``
+    is refused, a constant ``r`` warned about; ``rho`` is refused for identify and diagnose when it is
+    constant or takes too few values (:func:`lpvff.data.io.check_rho_spread`), warned about in a reference."""
     src = _src(record)
     first = record.first_row
-    for name in ("y", "u"):
-        col = getattr(record, name)
-        if col is None or purpose == "reference":
-            continue
-        if _range(col) == 0:
-            what = "no motion (is the encoder connected?)" if name == "y" else "no excitation"
-            raise DataError(f"{src}column '{name}' is constant ({float(col[0]):.6g}) over rows "
-                            f"{first}-{first + record.n - 1}; the record has {what}")
-    cols = [("r", record.r)] + list(zip(record.rho_names,
-                                        [record.rho] if record.rho.ndim == 1 else record.rho.T))
+    if purpose != "reference":
+        for name in ("y", "u"):
+            col = getattr(record, name)
+            if col is not None:
+                refuse_constant(src, name, col, (first, first + record.n - 1))
+        check_rho_spread(record, purpose)
+    cols = [("r", record.r)]
+    if purpose == "reference":
+        cols += list(zip(record.rho_names, [record.rho] if record.rho.ndim == 1 else record.rho.T))
     for name, col in cols:
-        if _range(col) == 0:
-            findings.append(Finding("constant", name, (), "warned",
-                                    f"{src}column '{name}' is constant ({float(col[0]):.6g})"))
+        value = constant_value(col)
+        if value is not None:
+            findings.append(Finding("constant", name, (), "warned", f"{src}column '{name}' is constant ({value:.6g})"))
 
 
 def _quantisation(record: Record, findings: list[Finding], steps: dict) -> None:
@@ -667,9 +671,9 @@ def _quantisation(record: Record, findings: list[Finding], steps: dict) -> None:
 
 def _check_units(record: Record) -> None:
     """Refuse r and y on different scales (y in mm with r in m, ...), naming the factor."""
+    if constant_value(record.r) is not None or constant_value(record.y) is not None:
+        return                  # a constant column is judged by _constant, not by its scale
     span_r, span_y = _range(record.r), _range(record.y)
-    if span_r <= 0 or span_y <= 0:
-        return
     ratio = span_y / span_r
     if 1 / UNITS_FACTOR <= ratio <= UNITS_FACTOR:
         return

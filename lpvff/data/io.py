@@ -49,6 +49,9 @@ __all__ = [
     "load_reference",
     "save_record",
     "check_rho_spread",
+    "column_range",
+    "constant_value",
+    "refuse_constant",
     "check_output_path",
     "atomic_write",
     "StagedFiles",
@@ -85,6 +88,13 @@ MIN_EXPERIMENT_SAMPLES = 10
 #: Rows per block of the block-wise checks (a memory-mapped record is never
 #: read into memory as a whole).
 BLOCK = 1 << 20
+
+#: A column whose range is at most this fraction of its magnitude (at least 1) is constant: the
+#: spread is rounding of one value, not a signal (the one judgement, :func:`constant_value`).
+CONSTANT_RTOL = 1e-9
+#: A scheduling variable needs at least this many distinct values (in its first block) for a
+#: rho-dependent parameter: fewer cannot tell a function of rho from a few constants.
+MIN_RHO_VALUES = 5
 
 #: Deepest nesting of a JSON input (model spec or model file) that is read; a model file is a
 #: few levels deep, and Python's JSON reader and the code that walks the result recurse per level.
@@ -798,10 +808,8 @@ def _clip_excess(u: np.ndarray, start: int, length: int, value: float, sign: flo
 
 def _check_saturation(path: str, u: np.ndarray, where: Callable[[int], str]) -> None:
     n = u.size
-    lo = min(float(np.min(u[a:b])) for a, b in _blocks(0, n))
-    hi = max(float(np.max(u[a:b])) for a, b in _blocks(0, n))
-    if lo == hi:
-        raise DataError(f"{path}: column 'u' is constant ({hi:.6g}); the record has no excitation")
+    refuse_constant(f"{path}: ", "u", u)
+    lo, hi = column_range(u)
     limit = max(SATURATION_MIN_RUN, math.ceil(SATURATION_FRACTION * n))
     q = None
     for label, value, sign in (("maximum", hi, 1.0), ("minimum", lo, -1.0)):
@@ -863,22 +871,46 @@ def load_reference(path, min_samples: int = 10) -> Record:
     return load_record(path, columns=REFERENCE_COLUMNS, min_samples=min_samples)
 
 
+def column_range(col) -> tuple[float, float]:
+    """``(min, max)`` of a column, block by block (a memory-mapped column is never read whole)."""
+    n = col.shape[0]
+    return (min(float(np.min(col[a:b])) for a, b in _blocks(0, n)),
+            max(float(np.max(col[a:b])) for a, b in _blocks(0, n)))
+
+
+def constant_value(col) -> float | None:
+    """The one judgement of a constant column: its value when its range is at most
+    :data:`CONSTANT_RTOL` of its magnitude (at least 1), else None."""
+    lo, hi = column_range(col)
+    return lo if hi - lo <= CONSTANT_RTOL * max(1.0, abs(lo), abs(hi)) else None
+
+
+_NOTHING = {"y": "no motion (is the encoder connected?)", "u": "no excitation"}
+
+
+def refuse_constant(src: str, name: str, col, rows: tuple[int, int] | None = None) -> None:
+    """Refuse a constant measured column (``y``: no motion, ``u``: no excitation) in one line."""
+    value = constant_value(col)
+    if value is not None:
+        where = f" over rows {rows[0]}-{rows[1]}" if rows else ""
+        raise DataError(f"{src}column '{name}' is constant ({value:.6g}){where}; the record has {_NOTHING[name]}")
+
+
 def check_rho_spread(record: Record, what: str = "identify") -> None:
-    """Refuse a record whose scheduling variable ``rho`` (or one of its dimensions) (almost) does not vary."""
+    """Refuse a record whose scheduling variable ``rho`` (or one of its dimensions) is constant
+    (:func:`constant_value`) or takes fewer than :data:`MIN_RHO_VALUES` values: the verdict on rho
+    for identify and diagnose (:func:`lpvff.data.faults.screen` applies it)."""
     rho = np.asarray(record.rho)
     src = f"{record.source}: " if record.source else ""
     if rho.shape[0] == 0:
         raise DataError(f"{src}column 'rho' is empty; cannot {what}")
     cols = [rho] if rho.ndim == 1 else [rho[:, k] for k in range(rho.shape[1])]
     for name, col in zip(record.rho_names, cols):
-        lo = min(float(np.min(col[a:b])) for a, b in _blocks(0, col.shape[0]))
-        hi = max(float(np.max(col[a:b])) for a, b in _blocks(0, col.shape[0]))
-        span = hi - lo
-        scale = max(1.0, abs(lo), abs(hi))
+        lo, hi = column_range(col)
         distinct = int(np.unique(col[:BLOCK]).size)
-        if span <= 1e-9 * scale or distinct < 5:
+        if constant_value(col) is not None or distinct < MIN_RHO_VALUES:
             raise DataError(
-                f"{src}column '{name}' has (almost) no spread (range {span:.3g}, {distinct} distinct "
+                f"{src}column '{name}' has (almost) no spread (range {hi - lo:.3g}, {distinct} distinct "
                 f"value{'s' if distinct != 1 else ''}); cannot {what} a rho-dependent model"
             )
 
