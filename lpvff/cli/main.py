@@ -37,6 +37,9 @@ from lpvff.signals import lowpass
 
 EXIT_OK = 0
 EXIT_ERROR = 2
+EXIT_INTERRUPTED = 130      # 128 + SIGINT: the shell's code for a command stopped by Ctrl-C
+FIGURE_DPI = 110
+"""Resolution of the PNG figures that --plot writes."""
 
 __all__ = ["main", "build_parser", "to_jsonable", "EXIT_OK", "EXIT_ERROR"]
 
@@ -308,7 +311,7 @@ def cmd_identify(args) -> int:
             from lpvff.studies.plotting import identification_figure
 
             fig = identification_figure(ident)
-            outputs.stage_with(plot_path, lambda p: fig.savefig(p, dpi=110, format="png"))
+            outputs.stage_with(plot_path, lambda p: fig.savefig(p, dpi=FIGURE_DPI, format="png"))
         outputs.commit()
     finally:
         outputs.discard()
@@ -498,7 +501,7 @@ def cmd_diagnose(args) -> int:
         if ff_path:
             outputs.stage_text(ff_path, csv_text)
         if plot_path:
-            outputs.stage_with(plot_path, lambda path: result.plot().savefig(path, dpi=110, format="png"))
+            outputs.stage_with(plot_path, lambda path: result.plot().savefig(path, dpi=FIGURE_DPI, format="png"))
         outputs.commit()
     finally:
         outputs.discard()
@@ -540,6 +543,6 @@ def main(argv: Sequence[str] | None = None) -> int:
         message = f"{exc.filename}: {reason}" if getattr(exc, "filename", None) else reason
     except KeyboardInterrupt:
         print(f"{prog}: interrupted; nothing written", file=sys.stderr)
-        return 130
+        return EXIT_INTERRUPTED
     print(f"{prog}: error: {message}", file=sys.stderr)
     return EXIT_ERROR

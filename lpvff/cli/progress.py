@@ -20,10 +20,14 @@ import time
 from contextlib import contextmanager
 
 
+REDRAW_INTERVAL = 0.2
+"""[s] The progress line is rewritten at most this often: it moves for the eye, and costs nothing."""
+
+
 class Progress:
     """Progress reporter: ``stage(name, total)`` yields a function that advances it."""
 
-    def __init__(self, quiet: bool = False, stream=None, interval: float = 0.2, clock=time.monotonic):
+    def __init__(self, quiet: bool = False, stream=None, interval: float = REDRAW_INTERVAL, clock=time.monotonic):
         self.stream = sys.stderr if stream is None else stream
         isatty = getattr(self.stream, "isatty", None)
         self.enabled = (not quiet) and bool(isatty and isatty())

@@ -148,6 +148,23 @@ MIN_REST = 20
 #: A drift is reported when the line through the rest moves by more than this many
 #: of its standard deviations.
 DRIFT_THRESHOLD = 8.0
+#: The reference rests where it stays within this fraction of its magnitude (at least 1) of one value.
+REST_RTOL = 1e-12
+#: Without an encoder step, y's resolution for the freeze check is this many noise levels.
+FREEZE_NOISE = 5.0
+#: Degree of the polynomial that repairs a freeze through FREEZE_FIT samples on each side.
+FREEZE_DEGREE = 5
+#: Samples at the ends of a glitch within this many local standard deviations of the polynomial
+#: through its neighbours are not part of it.
+GLITCH_EDGE = 5.0
+#: After a jump of y, FIT_MARGIN + 1 samples spanning at most this many local standard deviations
+#: are at rest: a join of experiments (split there), not lost counts.
+JOIN_REST = 8.0
+#: Fewest samples for a noise level from the MAD of 4th differences (ten differences).
+MIN_NOISE_SAMPLES = 14
+#: y moves smoothly from sample to sample (a densely sampled motion: the hint when t looks too slow)
+#: when the RMS of its second differences is below this fraction of that of its first.
+SMOOTH_MOTION = 0.1
 
 _E_STD = math.sqrt(70.0) / 6.0   # std of e for white noise of unit std
 _MEAN_ABS = math.sqrt(math.pi / 2)  # std / mean|.| of a Gaussian
@@ -223,7 +240,7 @@ def _quantum(x: np.ndarray) -> float | None:
 def _noise(x: np.ndarray) -> float:
     """White-noise std of ``x`` from the MAD of its 4th differences (first block)."""
     s = np.asarray(x[:BLOCK], dtype=float)
-    if s.size < 14:
+    if s.size < MIN_NOISE_SAMPLES:
         return 0.0
     d = np.diff(s, 4)
     return float(1.482602218505602 * np.median(np.abs(d - np.median(d))) / math.sqrt(70.0))
@@ -534,7 +551,7 @@ def _judge(x, first, last, sigma, peak, starts, stops, want_joins=True) -> list[
                     dev = d.copy()
                     s = float(sig[i])
                     # samples at the ends of the glitch that the polynomial explains are not part of it
-                    tol = 5 * s
+                    tol = GLITCH_EDGE * s
                     while w > 1 and abs(dev[0]) < tol:
                         s0, w, fill, dev = s0 + 1, w - 1, fill[1:], dev[1:]
                     while w > 1 and abs(dev[-1]) < tol:
@@ -554,7 +571,7 @@ def _judge(x, first, last, sigma, peak, starts, stops, want_joins=True) -> list[
                     if abs(jump) < max(THRESHOLD / 2 * s, JUMP_MOTION_FACTOR * motion):
                         continue
                     after = val[j:min(mm, j + FIT_MARGIN + 1)]
-                    at_rest = float(np.ptp(after)) <= 8 * s
+                    at_rest = float(np.ptp(after)) <= JOIN_REST * s
                     events.append(_Event("join", row0 + j, 0, jump, slope_jump, s, None, at_rest))
     events.sort(key=lambda ev: ev.start)
     return events
@@ -604,7 +621,7 @@ def _check_time_unit(record: Record) -> None:
         y = np.asarray(record.y[:BLOCK], dtype=float)
         d1 = float(np.sqrt(np.mean(np.diff(y) ** 2)))
         d2 = float(np.sqrt(np.mean(np.diff(y, 2) ** 2)))
-        if d1 > 0 and d2 < 0.1 * d1:
+        if d1 > 0 and d2 < SMOOTH_MOTION * d1:
             smooth = f"; y moves smoothly from sample to sample, as a densely sampled motion does"
     t = np.asarray(record.t[:BLOCK])
     if abs(Ts - 1.0) < 1e-9 and np.all(t == np.round(t)):
@@ -729,7 +746,7 @@ def _freezes(record: Record, q_y, findings: list[Finding]) -> np.ndarray | None:
     a0, a1 = a0[long_], a1[long_]
     if a0.size == 0:
         return None
-    res = max(q_y or 0.0, 5 * _noise(y), 1e-9 * _range(y))
+    res = max(q_y or 0.0, FREEZE_NOISE * _noise(y), REL_FLOOR * _range(y))
     moved = np.array([float(np.ptp(np.asarray(r[b0:b1 + 1]))) for b0, b1 in zip(a0, a1)])
     # the encoder catches up after a freeze: y jumps at the run's end (a rest ends smoothly)
     after = np.minimum(a1 + 1, n - 1)
@@ -757,7 +774,7 @@ def _freezes(record: Record, q_y, findings: list[Finding]) -> np.ndarray | None:
                 f"connection), too long or too near an end to repair; cut it out of the record")
         idx = np.concatenate([np.arange(lo, first), np.arange(last + 1, hi)])
         centre, scale = (first + last) / 2, (hi - lo) / 2
-        coef = np.polyfit((idx - centre) / scale, np.asarray(y[idx], dtype=float), 5)
+        coef = np.polyfit((idx - centre) / scale, np.asarray(y[idx], dtype=float), FREEZE_DEGREE)
         out[first:last + 1] = np.polyval(coef, (np.arange(first, last + 1) - centre) / scale)
         rows.append(record.first_row + first)
     big = int(np.argmax(a1 - a0))
@@ -775,7 +792,7 @@ def _drift(src: str, r: np.ndarray, y: np.ndarray, first_row: int, Ts: float, si
     """Drift of ``y`` in the rests at an experiment's start and end (its rows ``r``, ``y``)."""
     r = np.asarray(r)
     n = r.size
-    tol = 1e-12 * max(1.0, float(np.max(np.abs(r[:BLOCK]))))
+    tol = REST_RTOL * max(1.0, float(np.max(np.abs(r[:BLOCK]))))
     moving = np.flatnonzero(np.abs(r[:BLOCK] - r[0]) > tol)
     n0 = int(moving[0]) if moving.size else min(n, BLOCK)
     tail = np.asarray(r[max(0, n - BLOCK):])

@@ -85,6 +85,13 @@ SATURATION_MIN_RUN = 10
 SATURATION_EXCESS_STEPS = 3.0
 #: Fewest samples of one experiment.
 MIN_EXPERIMENT_SAMPLES = 10
+#: Fewest samples of a measured record (load_record's default), of a reference (load_reference's).
+MIN_SAMPLES = 100
+MIN_REFERENCE_SAMPLES = 10
+#: A column is quantised when the gaps between its sorted distinct values are whole multiples of
+#: the smallest to within this (judged on at least MIN_QUANTUM_SAMPLES values).
+QUANTUM_TOL = 1e-3
+MIN_QUANTUM_SAMPLES = 8
 #: Rows per block of the block-wise checks (a memory-mapped record is never
 #: read into memory as a whole).
 BLOCK = 1 << 20
@@ -773,7 +780,7 @@ def quantisation_step(x, max_samples: int | None = None) -> float | None:
     1e-3) of the smallest one.
     """
     s = np.asarray(x[:max_samples or BLOCK], dtype=float)
-    if s.size < 8:
+    if s.size < MIN_QUANTUM_SAMPLES:
         return None
     v = np.unique(s)
     if v.size < 3:
@@ -786,7 +793,7 @@ def quantisation_step(x, max_samples: int | None = None) -> float | None:
         return None
     q = float(gaps.min())
     ratio = gaps / q
-    if np.all(np.abs(ratio - np.round(ratio)) < 1e-3):
+    if np.all(np.abs(ratio - np.round(ratio)) < QUANTUM_TOL):
         return q
     return None
 
@@ -833,7 +840,7 @@ def _check_saturation(path: str, u: np.ndarray, where: Callable[[int], str]) -> 
             )
 
 
-def load_record(path, columns: Sequence[str] = COLUMNS, min_samples: int = 100) -> Record:
+def load_record(path, columns: Sequence[str] = COLUMNS, min_samples: int = MIN_SAMPLES) -> Record:
     """Read and check a record from a ``.csv`` or ``.npz`` file or a folder of ``.npy`` files.
 
     ``columns`` are the required columns (``t``, ``r`` and ``rho`` are always
@@ -866,7 +873,7 @@ def load_record(path, columns: Sequence[str] = COLUMNS, min_samples: int = 100) 
     )
 
 
-def load_reference(path, min_samples: int = 10) -> Record:
+def load_reference(path, min_samples: int = MIN_REFERENCE_SAMPLES) -> Record:
     """Read a reference file: only ``t``, ``r`` and ``rho`` are needed (``u``, ``y`` None)."""
     return load_record(path, columns=REFERENCE_COLUMNS, min_samples=min_samples)
 

@@ -45,6 +45,10 @@ ATTRIBUTION = ("Robot data: J. Weigand, J. Ulmen, A. Janot, M. Ruskowski, "
                "github.com/JonasWeigand/Robot_Identification (MIT licence)")
 
 #: Gear ratios (motor over link) of axes 1-6 as stored in ``para.u`` of the recordings.
+AXES = 6
+"""Joints of the robot: the rows of every recorded quantity."""
+SAME_TS = 1e-6
+"""Runs joined in one data file must agree in sample time to this fraction of it."""
 GEAR_RATIOS = (1798 / 7, 1872 / 7, 757 / 3, 221.0, 5032 / 21, 206793 / 1340)
 
 _REC_FIELDS = ("time_cont", "act_pos_mot_deg", "act_vel_mot_deg_per_s", "act_pos_se_deg",
@@ -116,22 +120,22 @@ def load_run(path, name: str | None = None) -> RobotRun:
     deg = np.pi / 180
     arrays = {}
     for f in _REC_FIELDS[1:]:
-        arrays[f] = _rows(_field(rec, f, spath, "rec"), 6, n, spath, f"rec.{f}")
+        arrays[f] = _rows(_field(rec, f, spath, "rec"), AXES, n, spath, f"rec.{f}")
     if "para" in mat and hasattr(mat["para"], "u"):
         gear = np.asarray(mat["para"].u, dtype=float).ravel()
-        if gear.shape != (6,) or not np.all(gear > 0):
-            raise DataError(f"{spath}: field 'para.u' (gear ratios) must be 6 positive numbers")
+        if gear.shape != (AXES,) or not np.all(gear > 0):
+            raise DataError(f"{spath}: field 'para.u' (gear ratios) must be {AXES} positive numbers")
     else:
         gear = np.asarray(GEAR_RATIOS)
     tau_model = inertia_model = None
     if "tau_ff_all" in mat:
-        ff = _rows(np.asarray(mat["tau_ff_all"], dtype=float), 6, n, spath, "tau_ff_all")
-        init = np.asarray(mat.get("tau_ff_init", np.zeros(6)), dtype=float).ravel()
-        if init.shape != (6,):
+        ff = _rows(np.asarray(mat["tau_ff_all"], dtype=float), AXES, n, spath, "tau_ff_all")
+        init = np.asarray(mat.get("tau_ff_init", np.zeros(AXES)), dtype=float).ravel()
+        if init.shape != (AXES,):
             raise DataError(f"{spath}: field 'tau_ff_init' must hold 6 numbers")
         tau_model = (ff + init[:, None]) * gear[:, None]
     if "m_all" in mat:
-        inertia_model = _rows(np.asarray(mat["m_all"], dtype=float), 6, n, spath, "m_all")
+        inertia_model = _rows(np.asarray(mat["m_all"], dtype=float), AXES, n, spath, "m_all")
     tau_motor = arrays["act_torque_abs_nm"]
     return RobotRun(
         name=name or os.path.splitext(os.path.basename(spath))[0],
@@ -170,8 +174,8 @@ def contract_columns(run: RobotRun, axis: int = 1, scheduling=(2, 3), margin: fl
     kept (the runs rest about 1.5 s at either end, holding a stiction torque of about 500 N m
     on axis 1 that a model of the motion does not describe).
     """
-    if not 1 <= axis <= 6 or any(not 1 <= a <= 6 for a in scheduling):
-        raise DataError(f"axes are numbered 1 to 6, got axis {axis} and scheduling {tuple(scheduling)}")
+    if not 1 <= axis <= AXES or any(not 1 <= a <= AXES for a in scheduling):
+        raise DataError(f"axes are numbered 1 to {AXES}, got axis {axis} and scheduling {tuple(scheduling)}")
     sl = slice(0, run.n)
     if margin is not None:
         m = motion_interval(run, axis)
@@ -197,7 +201,7 @@ def write_contract_csv(path, runs, axis: int = 1, scheduling=(2, 3), margin: flo
         raise DataError("write_contract_csv: no runs given")
     parts = [contract_columns(r, axis, scheduling, margin) for r in runs]
     Ts = runs[0].Ts
-    if any(abs(r.Ts - Ts) > 1e-6 * Ts for r in runs):
+    if any(abs(r.Ts - Ts) > SAME_TS * Ts for r in runs):
         raise DataError("write_contract_csv: the runs have different sample times")
     out = {c: [] for c in parts[0]}
     exp, t0 = [], 0.0

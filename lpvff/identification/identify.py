@@ -37,7 +37,7 @@ import numpy as np
 
 from lpvff import signals
 from lpvff.errors import DataError, LpvffError
-from lpvff.data.io import experiment_slices
+from lpvff.data.io import MIN_EXPERIMENT_SAMPLES, experiment_slices
 from lpvff.gp.basis import HilbertBasis
 from lpvff.gp.estimator import KernelEstimator, LengthScaleMixture, SourceRegressor, integrate_length_scale
 from lpvff.model.paper import section52
@@ -55,6 +55,32 @@ LENGTH_SCALE_GRID = 13
 """Grid points of log(length scale) over its bounds when an SE length scale is integrated out."""
 WEAK_EXCITATION = 0.1
 """Where a term's information density is below this fraction of its peak, theta rests on the prior."""
+EXCITATION_WIDTH = 1 / 15
+"""Default width (standard deviation) of :func:`excitation`'s window, as a fraction of the rho range."""
+GRID_POINTS = 101
+"""Points of the rho grid of the JSON, the summary and fit_quality (one scheduling variable; the
+contract asks for at least 50); GRID_POINTS_ND per dimension of a tensor grid."""
+GRID_POINTS_ND = 21
+LENGTH_SCALE_RANGE = (1 / 50, 20)
+"""Bounds of an SE length scale, as multiples of the data's rho span."""
+NOISE_VARIANCE = {True: (1e-4, (1e-20, 10.0)), False: (1e-6, (1e-12, 10.0))}
+"""Start and bounds of the noise variance (normalised units), for a noisy (True) or a noise-free fit:
+the floor 1e-12 of mean(w^2) keeps a noise-free fit's factorisations well posed; a filtered noisy
+record may sit below it, so the floor is lowered there."""
+AT_LOWER_BOUND = 1.01
+"""A noise variance within this factor of its lower bound is at the bound (the fit interpolates)."""
+STILL_WINDOW = 0.01
+"""[s] Moving average of the position whose speed decides where an axis rests (_still)."""
+STILL_SPEED = 1e-3
+"""The axis rests where that speed is below this fraction of its peak."""
+REST_SPAN = 0.1
+"""[s] At most this much of an experiment's leading rest is averaged for its origin (rest_origin)."""
+MIN_REST_SAMPLES = 5
+"""A leading rest of fewer samples (in its first half) is not averaged: the first sample is the origin."""
+MIN_NOISE_SAMPLES = 20
+"""An experiment shorter than this does not enter the pooled noise level."""
+WHITENESS_LAGS = 20
+"""fit_quality's whiteness counts the first this many residual autocorrelations outside the 95 % band."""
 NUISANCE = "nuisance_offset"
 """Name (prefix) of the constant nuisance column of an experiment (see :func:`nuisance_kernel`)."""
 STICK_FRACTION = 0.02
@@ -102,9 +128,10 @@ def default_kernels(rho, spec: ModelSpec | None = None) -> dict:
             return TrigKernel(term.trig_order, d, 1e-3, None, (1e-16, 1e4), prior=prior_kind)
         if rho.ndim == 1:
             s = float(span)
-            return SquaredExponential(1e-6, s / 2, (1e-16, 1e4), (s / 50, 20 * s))
+            return SquaredExponential(1e-6, s / 2, (1e-16, 1e4), (LENGTH_SCALE_RANGE[0] * s, LENGTH_SCALE_RANGE[1] * s))
         s = np.where(span > 0, span, 1.0)
-        return SquaredExponential(1e-6, s / 2, (1e-16, 1e4), (float(s.min()) / 50, 20 * float(s.max())))
+        return SquaredExponential(1e-6, s / 2, (1e-16, 1e4),
+                                  (LENGTH_SCALE_RANGE[0] * float(s.min()), LENGTH_SCALE_RANGE[1] * float(s.max())))
 
     out = {}
     for term in spec.terms:
@@ -221,7 +248,7 @@ class Identification:
         lines.append("  parameters:")
         for term in self.spec.terms:
             if term.over == "y" and self.position_range is not None:
-                points = np.linspace(*self.position_range, 101)
+                points = np.linspace(*self.position_range, GRID_POINTS)
             else:
                 points = self.rho
             role = " (nuisance: fitted, not in the feedforward)" if term.nuisance else ""
@@ -244,7 +271,7 @@ class Identification:
                 lines.append(f"  weakly excited: {', '.join(weak)}: theta there is the prior's interpolation")
         return "\n".join(lines)
 
-    def grid(self, n: int = 101) -> np.ndarray:
+    def grid(self, n: int = GRID_POINTS) -> np.ndarray:
         if np.ndim(self.rho) > 1:
             raise LpvffError("grid() is for one scheduling variable; use rho_range")
         return np.linspace(*self.rho_range, n)
@@ -281,16 +308,16 @@ def _still(t, y):
     (cumulative sums: O(N), no filter design, nothing to import)."""
     Ts = signals.sample_time(t)
     y = np.asarray(y, dtype=float)
-    k = int(min(max(1, round(0.01 / Ts)), max(1, y.size // 4)))
+    k = int(min(max(1, round(STILL_WINDOW / Ts)), max(1, y.size // 4)))
     c = np.concatenate([[0.0], np.cumsum(y - y[0])])
     ys = (c[k:] - c[:-k]) / k
     v = np.abs(np.diff(ys)) / Ts
     v = np.concatenate([v, np.full(y.size - v.size, v[-1] if v.size else 0.0)])
     vmax = float(v.max()) if v.size else 0.0
-    return v < 1e-3 * vmax if vmax > 0 else np.ones(y.size, bool)
+    return v < STILL_SPEED * vmax if vmax > 0 else np.ones(y.size, bool)
 
 
-def rest_origin(t, y, span: float = 0.1) -> float:
+def rest_origin(t, y, span: float = REST_SPAN) -> float:
     """Where a noisy experiment's positions are measured from: the mean of the first half of its leading
     rest (at most ``span`` seconds; the second half may hold the slow start of the move), or its first
     sample when it does not start at rest.  Noise-free records (``method="raw"``) keep the first sample,
@@ -301,13 +328,13 @@ def rest_origin(t, y, span: float = 0.1) -> float:
     still = _still(t, y)
     lead = int(np.argmin(still)) if not still.all() else still.size
     m = min(lead // 2, max(1, int(span / signals.sample_time(t))))
-    return float(np.mean(y[:m])) if m >= 5 else float(y[0])
+    return float(np.mean(y[:m])) if m >= MIN_REST_SAMPLES else float(y[0])
 
 
 def _pooled_noise(y, parts) -> float:
     var, n = 0.0, 0
     for s in parts:
-        if s.stop - s.start >= 20:
+        if s.stop - s.start >= MIN_NOISE_SAMPLES:
             var += signals.noise_std(y[s]) ** 2 * (s.stop - s.start)
             n += s.stop - s.start
     return float(np.sqrt(var / n)) if n else 0.0
@@ -371,8 +398,9 @@ def identify(t, u, y, rho, *, spec: ModelSpec | None = None, experiment=None, me
     t, u, y, rho = _check(t, u, y, rho)
     parts = experiment_slices(t.size, experiment)
     for s in parts:
-        if s.stop - s.start < 10:
-            raise DataError(f"experiment at rows {s.start}-{s.stop - 1} has {s.stop - s.start} samples; at least 10 needed")
+        if s.stop - s.start < MIN_EXPERIMENT_SAMPLES:
+            raise DataError(f"experiment at rows {s.start}-{s.stop - 1} has {s.stop - s.start} samples; "
+                            f"at least {MIN_EXPERIMENT_SAMPLES} needed")
     if w is None:
         w = np.concatenate([nfold_integral(t[s], u[s], spec.integrations) for s in parts])
     else:
@@ -647,10 +675,8 @@ def _fit(spec, rho, reg, w, proc, rho_range, solver, kernels, n_restarts, random
         raise LpvffError(f"no kernel for {', '.join(missing)}")
     reg = {c: reg[c] for c in ks}
     est_regressors, est_w = reg, w
-    # noise-free records: the estimator's noise floor (1e-12 of mean(w^2)) keeps the factorisations
-    # well posed; a filtered noisy record may sit below it, so the floor is lowered there
-    est = KernelEstimator(ks, solver=solver, noise_variance=1e-4 if noisy else 1e-6,
-                          noise_variance_bounds=(1e-20, 10.0) if noisy else (1e-12, 10.0),
+    start, bounds = NOISE_VARIANCE[bool(noisy)]
+    est = KernelEstimator(ks, solver=solver, noise_variance=start, noise_variance_bounds=bounds,
                           n_restarts=n_restarts, random_state=random_state, operator=operator)
     est.fit(rho, reg, w)
     reg = {c: v.column() if isinstance(v, SourceRegressor) else v for c, v in reg.items()}
@@ -674,7 +700,7 @@ def _drop_interpolants(mixture: LengthScaleMixture) -> LengthScaleMixture:
     repeats one noise realisation); its marginal likelihood then grows without bound and would
     take all the weight, with an estimate that means nothing.  If every point does, keep them.
     """
-    ok = np.array([c.noise_variance_ > 1.01 * c.noise_variance_bounds[0] for c in mixture.components])
+    ok = np.array([c.noise_variance_ > AT_LOWER_BOUND * c.noise_variance_bounds[0] for c in mixture.components])
     if ok.all() or not ok.any():
         return mixture
     lml = np.where(ok, mixture.log_marginal_likelihoods, -np.inf)
@@ -697,7 +723,7 @@ def excitation(ident: Identification, name: str, rho_grid, width: float | None =
     if rho.ndim != 1:
         raise LpvffError("excitation along rho is computed for one scheduling variable")
     phi2 = np.asarray(ident.regressors[name], dtype=float) ** 2
-    h = float(width) if width is not None else max(float(np.ptp(rho)), 1e-12) / 15
+    h = float(width) if width is not None else max(float(np.ptp(rho)), 1e-12) * EXCITATION_WIDTH
     edges = np.concatenate([[-np.inf], (grid[1:] + grid[:-1]) / 2, [np.inf]])
     cells = np.bincount(np.searchsorted(edges, rho, side="right") - 1, weights=phi2, minlength=grid.size)
     dens = np.exp(-0.5 * ((grid[:, None] - grid[None, :]) / h) ** 2) @ cells
@@ -736,12 +762,12 @@ def fit_quality(ident: Identification) -> dict:
     nres = float(np.linalg.norm(r) / max(np.linalg.norm(w), 1e-300))
     rc = r - r.mean()
     den = float(rc @ rc) or 1.0
-    lags = [float(rc[k:] @ rc[:-k]) / den for k in range(1, min(21, rc.size // 4))]
+    lags = [float(rc[k:] @ rc[:-k]) / den for k in range(1, min(WHITENESS_LAGS + 1, rc.size // 4))]
     band = 1.96 / np.sqrt(max(rc.size, 1))
     white = float(np.mean(np.abs(lags) > band)) if lags else 0.0
     spread = {}
     if np.ndim(ident.rho) == 1:
-        grid = ident.grid(101)
+        grid = ident.grid()
         forced = {term.name for term in ident.spec.terms if term.where == "force"}
         for c in ident.spec.columns:
             if isinstance(est.kernels_.get(c), SquaredExponential) and c not in forced:
@@ -773,7 +799,7 @@ def weakly_excited(ident: Identification, rho_grid=None) -> dict:
     """``{column: (excitation on the grid, [[lo, hi], ...])}`` for every rho-dependent (SE) w-domain term of a
     one-dimensional rho: its :func:`excitation` on ``rho_grid`` (default ``ident.grid(101)``) and the
     intervals where it is below :data:`WEAK_EXCITATION`, where theta is the prior's interpolation."""
-    rho = ident.grid(101) if rho_grid is None else np.asarray(rho_grid, dtype=float)
+    rho = ident.grid() if rho_grid is None else np.asarray(rho_grid, dtype=float)
     over_y = {c for term in ident.spec.terms if term.over == "y" for c in term.columns}
     forced = {term.name for term in ident.spec.terms if term.where == "force"}
     out = {}
@@ -799,10 +825,10 @@ def to_json(ident: Identification, n: int | None = None) -> dict:
     on_rho = [c for c in ident.spec.columns if c not in over_y]
     if over_y and ident.position_range is not None:
         # theta of the terms over the position, on the position's own grid
-        y = np.linspace(*ident.position_range, 101)
+        y = np.linspace(*ident.position_range, GRID_POINTS)
         out["theta_over_y"] = {"y": y.tolist(), **{c: ident.theta(c, y).tolist() for c in over_y}}
     if np.ndim(ident.rho) == 1:
-        rho = ident.grid(101)
+        rho = ident.grid()
         out["rho"] = rho.tolist()
         out["theta"], out["theta_std"] = {}, {}
         for c in on_rho:
@@ -816,7 +842,7 @@ def to_json(ident: Identification, n: int | None = None) -> dict:
             out["snap_excitation"] = exc["snap"].tolist()
     else:
         d = ident.rho.shape[1]
-        axes = [np.linspace(lo, hi, 21) for lo, hi in ident.rho_range]
+        axes = [np.linspace(lo, hi, GRID_POINTS_ND) for lo, hi in ident.rho_range]
         mesh = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, d)
         out["rho"] = mesh.tolist()
         out["theta"], out["theta_std"] = {}, {}

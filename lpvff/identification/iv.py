@@ -30,11 +30,15 @@ from scipy import linalg, signal, sparse
 
 from lpvff import signals
 from lpvff.gp.basis import HilbertBasis
+from lpvff.data.io import constant_value
 from lpvff.errors import DataError
 from lpvff.gp.estimator import KernelEstimator, integrate_length_scale
 from lpvff.identification.identify import (LENGTH_SCALE_GRID, NUISANCE, Identification, Processing, default_kernels,
                                            nuisance_kernel, paper_regressors)
 from lpvff.model.spec import ModelSpec
+
+MIN_IV_SAMPLES = 50
+"""Fewest samples of a record for instrumental variables (a shorter one is refused as too short)."""
 
 
 def reference_instruments(t, r, n_filters: int = 3, filter_hz: float = 3.0) -> list:
@@ -100,11 +104,11 @@ def identify_iv(t, u, y, rho, r, *, n_filters: int = 3, filter_hz: float = 3.0, 
     t, u, y, rho, r = (np.asarray(a, dtype=float) for a in (t, u, y, rho, r))
     if not (t.ndim == u.ndim == y.ndim == rho.ndim == r.ndim == 1) or len({a.size for a in (t, u, y, rho, r)}) != 1:
         raise DataError("t, u, y, rho and r must be 1-D arrays of equal length (one realisation)")
-    if t.size < 50:
-        raise DataError(f"record too short for instrumental variables: {t.size} samples")
+    if t.size < MIN_IV_SAMPLES:
+        raise DataError(f"record too short for instrumental variables: {t.size} samples (at least {MIN_IV_SAMPLES})")
     if weighting not in ("gls", "none"):
         raise DataError(f"weighting must be 'gls' or 'none', got {weighting!r}")
-    if not np.ptp(r) > 0:
+    if constant_value(r) is not None:
         raise DataError("the reference r does not move: it cannot serve as an instrument")
     Ts = signals.sample_time(t)
     w = signals.double_integral(t, u)
