@@ -55,14 +55,14 @@ LENGTH_SCALE_GRID = 13
 """Grid points of log(length scale) over its bounds when an SE length scale is integrated out."""
 WEAK_EXCITATION = 0.1
 """Where a term's information density is below this fraction of its peak, theta rests on the prior."""
-EXCITATION_WIDTH = 1 / 15
-"""Default width (standard deviation) of :func:`excitation`'s window, as a fraction of the rho range."""
+EXCITATION_WINDOWS = 15
+"""Default width (standard deviation) of :func:`excitation`'s window: the rho range over this."""
 GRID_POINTS = 101
 """Points of the rho grid of the JSON, the summary and fit_quality (one scheduling variable; the
 contract asks for at least 50); GRID_POINTS_ND per dimension of a tensor grid."""
 GRID_POINTS_ND = 21
-LENGTH_SCALE_RANGE = (1 / 50, 20)
-"""Bounds of an SE length scale, as multiples of the data's rho span."""
+LENGTH_SCALE_RANGE = (50, 20)
+"""Bounds of an SE length scale: from the data's rho span over the first to the span times the second."""
 NOISE_VARIANCE = {True: (1e-4, (1e-20, 10.0)), False: (1e-6, (1e-12, 10.0))}
 """Start and bounds of the noise variance (normalised units), for a noisy (True) or a noise-free fit:
 the floor 1e-12 of mean(w^2) keeps a noise-free fit's factorisations well posed; a filtered noisy
@@ -128,10 +128,10 @@ def default_kernels(rho, spec: ModelSpec | None = None) -> dict:
             return TrigKernel(term.trig_order, d, 1e-3, None, (1e-16, 1e4), prior=prior_kind)
         if rho.ndim == 1:
             s = float(span)
-            return SquaredExponential(1e-6, s / 2, (1e-16, 1e4), (LENGTH_SCALE_RANGE[0] * s, LENGTH_SCALE_RANGE[1] * s))
+            return SquaredExponential(1e-6, s / 2, (1e-16, 1e4), (s / LENGTH_SCALE_RANGE[0], LENGTH_SCALE_RANGE[1] * s))
         s = np.where(span > 0, span, 1.0)
         return SquaredExponential(1e-6, s / 2, (1e-16, 1e4),
-                                  (LENGTH_SCALE_RANGE[0] * float(s.min()), LENGTH_SCALE_RANGE[1] * float(s.max())))
+                                  (float(s.min()) / LENGTH_SCALE_RANGE[0], LENGTH_SCALE_RANGE[1] * float(s.max())))
 
     out = {}
     for term in spec.terms:
@@ -723,7 +723,7 @@ def excitation(ident: Identification, name: str, rho_grid, width: float | None =
     if rho.ndim != 1:
         raise LpvffError("excitation along rho is computed for one scheduling variable")
     phi2 = np.asarray(ident.regressors[name], dtype=float) ** 2
-    h = float(width) if width is not None else max(float(np.ptp(rho)), 1e-12) * EXCITATION_WIDTH
+    h = float(width) if width is not None else max(float(np.ptp(rho)), 1e-12) / EXCITATION_WINDOWS
     edges = np.concatenate([[-np.inf], (grid[1:] + grid[:-1]) / 2, [np.inf]])
     cells = np.bincount(np.searchsorted(edges, rho, side="right") - 1, weights=phi2, minlength=grid.size)
     dens = np.exp(-0.5 * ((grid[:, None] - grid[None, :]) / h) ** 2) @ cells
