@@ -53,10 +53,10 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from lpvff import signals
-from lpvff.data.io import Record, experiment_slices
-from lpvff.errors import DataError, LpvffError
+from lpvff.data.io import Record, refuse_constant
+from lpvff.errors import LpvffError
 from lpvff.gp.threads import limits_blas
-from lpvff.identification.identify import Identification, identify
+from lpvff.identification.identify import NUISANCE, Identification, identify
 from lpvff.model.spec import FeedforwardModel, ModelSpec, Reference, Term, force_columns
 
 __all__ = ["diagnose", "Diagnosis", "EFFECTS", "THRESHOLD", "PUBLISHED_EMPS",
@@ -489,8 +489,7 @@ def diagnose(record: Record, spec: ModelSpec | None = None, validation: Record |
     if unknown:
         raise LpvffError(f"unknown effect(s) {', '.join(map(str, unknown))} (known: {', '.join(EFFECTS)})")
     spec = spec or ModelSpec.paper()
-    if np.ptp(np.asarray(record.y, float)) <= 0:
-        raise DataError(f"{record.source or 'record'}: the position y does not move")
+    refuse_constant(f"{record.source}: " if record.source else "", "y", record.y)
     noise = noise_model or spec.noise or "increments"
     kw = dict(experiment=record.experiment, method=method, noise_model=noise, stick_fraction=0.0, integrate=False)
 
@@ -498,7 +497,7 @@ def diagnose(record: Record, spec: ModelSpec | None = None, validation: Record |
         # a candidate starts from the current model's tuned hyperparameters (its new terms from the
         # defaults): the same optimum for what is shared, and fewer restarts
         kernels = None if start is None else {c: k for c, k in start.estimator.kernels.items()
-                                              if c in s.columns or c.startswith("nuisance_offset")}
+                                              if c in s.columns or c.startswith(NUISANCE)}
         out = identify(record.t, record.u, record.y, record.rho, spec=s, kernels=kernels,
                        n_restarts=2 if start is None else 0, **kw)
         if progress is not None:

@@ -30,13 +30,16 @@ from scipy import linalg, signal, sparse
 
 from lpvff import signals
 from lpvff.gp.basis import HilbertBasis
+from lpvff.data.io import constant_value
 from lpvff.errors import DataError
 from lpvff.gp.estimator import KernelEstimator, integrate_length_scale
 from lpvff.identification.identify import (LENGTH_SCALE_GRID, NUISANCE, Identification, Processing, default_kernels,
-                             paper_regressors)
-from lpvff.gp.kernels import ConstantKernel
+                                           nuisance_kernel, paper_regressors)
 from lpvff.gp.threads import limits_blas
 from lpvff.model.spec import ModelSpec
+
+MIN_IV_SAMPLES = 50
+"""Fewest samples of a record for instrumental variables (a shorter one is refused as too short)."""
 
 
 def reference_instruments(t, r, n_filters: int = 3, filter_hz: float = 3.0) -> list:
@@ -103,18 +106,18 @@ def identify_iv(t, u, y, rho, r, *, n_filters: int = 3, filter_hz: float = 3.0, 
     t, u, y, rho, r = (np.asarray(a, dtype=float) for a in (t, u, y, rho, r))
     if not (t.ndim == u.ndim == y.ndim == rho.ndim == r.ndim == 1) or len({a.size for a in (t, u, y, rho, r)}) != 1:
         raise DataError("t, u, y, rho and r must be 1-D arrays of equal length (one realisation)")
-    if t.size < 50:
-        raise DataError(f"record too short for instrumental variables: {t.size} samples")
+    if t.size < MIN_IV_SAMPLES:
+        raise DataError(f"record too short for instrumental variables: {t.size} samples (at least {MIN_IV_SAMPLES})")
     if weighting not in ("gls", "none"):
         raise DataError(f"weighting must be 'gls' or 'none', got {weighting!r}")
-    if not np.ptp(r) > 0:
+    if constant_value(r) is not None:
         raise DataError("the reference r does not move: it cannot serve as an instrument")
     Ts = signals.sample_time(t)
     w = signals.double_integral(t, u)
     reg = paper_regressors(t, y)
     reg[NUISANCE] = np.ones(t.size)
     spec = ModelSpec.paper()
-    kernels = dict(kernels or {**default_kernels(rho, spec), NUISANCE: ConstantKernel(1e-6, (1e-16, 1e6))})
+    kernels = dict(kernels or {**default_kernels(rho, spec), NUISANCE: nuisance_kernel()})
     basis = HilbertBasis.for_data(rho, float(np.ptp(rho)) / 2, accuracy=2.0)
     Z = instrument_matrix(t, rho, reference_instruments(t, r, n_filters, filter_hz), basis)
     U, s, _ = linalg.svd(Z, full_matrices=False, check_finite=False)
@@ -132,5 +135,6 @@ def identify_iv(t, u, y, rho, r, *, n_filters: int = 3, filter_hz: float = 3.0, 
         sn2 = max(signals.noise_std(y) ** 2 / np.mean((T @ w) ** 2), 1e-30)
         est = fit(T, {b.name: b.kernel for b in est.blocks}, sn2)
     mixture = integrate_length_scale(est, rho, reg, w, "snap", n_grid=LENGTH_SCALE_GRID) if integrate else None
-    proc = Processing("iv", None, 1, signals.noise_std(y), np.arange(t.size), equations=int(U.shape[1]))
+    proc = Processing("iv", None, 1, signals.noise_std(y), np.arange(t.size), equations=int(U.shape[1]),
+                      samples=t.size)
     return Identification(spec, est, mixture, proc, (float(rho.min()), float(rho.max())), rho, w, reg)
