@@ -56,7 +56,7 @@ from lpvff import signals
 from lpvff.data.io import Record, refuse_constant
 from lpvff.errors import LpvffError
 from lpvff.gp.threads import limits_blas
-from lpvff.identification.identify import NUISANCE, Identification, identify
+from lpvff.identification.identify import Identification, identify
 from lpvff.model.spec import FeedforwardModel, ModelSpec, Reference, Term, force_columns
 
 __all__ = ["diagnose", "Diagnosis", "EFFECTS", "THRESHOLD", "PUBLISHED_EMPS",
@@ -425,7 +425,12 @@ GOLDEN_STEPS = 8
 
 def _refined(scored, fit, ident, lml0, threshold, table):
     """The best cogging and disturbance candidates, refined by evidence (golden section over half a
-    line width about the residual's line, :data:`GOLDEN_STEPS` fits) when they may pass the threshold."""
+    line width about the residual's line, :data:`GOLDEN_STEPS` fits) when they may pass the threshold.
+
+    Every point is a full fit: the evidence at the unrefined candidate's hyperparameters was tried
+    instead (one evaluation per point) and misled the search, 0.3025 Hz for a 0.30 Hz disturbance
+    (tests/test_diagnosis.py), because hyperparameters tuned at the residual's coarse line are
+    not those of the true frequency."""
     out = [s for s in scored if s[1] not in ("cogging", "disturbance")]
     for effect, key in (("cogging", "period"), ("disturbance", "frequency")):
         group = [s for s in scored if s[1] == effect]
@@ -445,7 +450,7 @@ def _refined(scored, fit, ident, lml0, threshold, table):
                     kwt = {"period": 1 / x} if key == "period" else {"frequency": x, "role": "nuisance"}
                     sp = rest.with_terms(Term(term.name, term.regressor, **kwt))
                     try:
-                        c = fit(sp, ident)
+                        c = fit(sp)
                         cache[x] = (c.estimator.log_marginal_likelihood_physical() - lml0, sp, c)
                     except LpvffError:
                         cache[x] = (-np.inf, sp, None)
@@ -493,18 +498,17 @@ def diagnose(record: Record, spec: ModelSpec | None = None, validation: Record |
     noise = noise_model or spec.noise or "increments"
     kw = dict(experiment=record.experiment, method=method, noise_model=noise, stick_fraction=0.0, integrate=False)
 
-    def fit(s, start=None):
-        # a candidate starts from the current model's tuned hyperparameters (its new terms from the
-        # defaults): the same optimum for what is shared, and fewer restarts
-        kernels = None if start is None else {c: k for c, k in start.estimator.kernels.items()
-                                              if c in s.columns or c.startswith(NUISANCE)}
-        out = identify(record.t, record.u, record.y, record.rho, spec=s, kernels=kernels,
-                       n_restarts=2 if start is None else 0, **kw)
+    def fit(s, restarts=0):
+        # every fit starts from the default hyperparameters, the base fit with `restarts` random
+        # restarts of the optimiser, a candidate with none. (Starting a candidate from the current
+        # model's optimum instead was measured on EMPS: the optimiser then stops in other local
+        # optima, 193 nats higher for one candidate and 103 lower for another, at twice the time.)
+        out = identify(record.t, record.u, record.y, record.rho, spec=s, n_restarts=restarts, **kw)
         if progress is not None:
             progress()
         return out
 
-    current, ident = spec, fit(spec)
+    current, ident = spec, fit(spec, restarts=2)
     baseline = ident
     steps, table = [], []
     for _ in range(max_steps):
@@ -514,7 +518,7 @@ def diagnose(record: Record, spec: ModelSpec | None = None, validation: Record |
         scored = []
         for effect, cand_spec, searched, trials in _candidates(current, ident, record, effects):
             try:
-                cand = fit(cand_spec, ident)
+                cand = fit(cand_spec)
             except LpvffError as exc:
                 table.append({"effect": effect, **searched, "rejected": str(exc)})
                 continue
