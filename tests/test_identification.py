@@ -114,3 +114,27 @@ def test_summary_renders_what_was_fitted(short_record):
     lml = ident.estimator.log_marginal_likelihood_physical()
     assert f"log marginal likelihood {lml:.8g} nats" in text
     assert f"{ident.processing.sample_index.size} fitted" in text
+
+
+def test_options_object_equals_the_settings_by_name_and_holding_the_optimum_gives_its_evidence(
+        short_record):
+    """identify's settings are an IdentifyOptions (also by name, an unknown one a one-line error);
+    optimize=False with the tuned kernels and noise variance of a fit reproduces that fit's evidence
+    and estimate (the optimum is a fixed point)."""
+    from lpvff.errors import LpvffError
+    from lpvff.identification.identify import IdentifyOptions
+
+    d = short_record
+    by_name = identify(d.t, d.u, d.y, d.rho, method="raw", n_restarts=0)
+    by_options = identify(d.t, d.u, d.y, d.rho, options=IdentifyOptions(method="raw", n_restarts=0))
+    rho = np.linspace(0.3, 0.7, 9)
+    assert np.array_equal(by_name.theta("snap", rho), by_options.theta("snap", rho))
+    est = by_name.estimator
+    held = identify(d.t, d.u, d.y, d.rho, method="raw", kernels=est.kernels_,
+                    noise_variance=est.noise_variance_, optimize=False)
+    assert held.estimator.log_marginal_likelihood_value_ == pytest.approx(
+        est.log_marginal_likelihood_value_, rel=1e-10, abs=1e-8)
+    # a noise-free record: the noise variance sits at its floor and the solve carries ~1e-9 round-off
+    np.testing.assert_allclose(held.theta("snap", rho), by_name.theta("snap", rho), rtol=1e-7)
+    with pytest.raises(LpvffError, match="unknown setting.*lengthscale"):
+        identify(d.t, d.u, d.y, d.rho, lengthscale=0.1)
