@@ -257,7 +257,7 @@ def timed_fit(counter, rec, label, **kw):
         "log_evidence": float(est.log_marginal_likelihood_physical()),
         "lml_evaluations": counter.calls,
         "mean_evaluation_ms": round(1e3 * counter.seconds / max(counter.calls, 1), 2),
-        "basis_sizes": counter.sizes,
+        "basis_sizes": list(counter.sizes),
         "fitted_samples": int(ident.processing.sample_index.size),
         "hyperparameters": {k: float(f"{v:.6g}") for k, v in est.hyperparameters().items()},
     }
@@ -274,6 +274,8 @@ def main(argv=None):
                     help="leave out the sum fits from the package's default start (slow)")
     ap.add_argument("--skip-warm", action="store_true",
                     help="leave out the sum fits warm-started from the trig and se fits")
+    ap.add_argument("--resume", action="store_true",
+                    help="keep the rows already in --output, compute only the missing ones")
     args = ap.parse_args(argv)
     runs = load_runs()
     Ts = runs["A"].Ts
@@ -301,7 +303,16 @@ def main(argv=None):
             "numpy": np.__version__, "lpvff_commit": _commit(),
         },
         "fits": {},
+        "invocations": [],
     }
+    if args.resume and os.path.exists(args.output):
+        with open(args.output) as f:
+            old = json.load(f)
+        out["fits"], out["invocations"] = old["fits"], old.get("invocations", [])
+    out["invocations"].append({"started": time.strftime("%Y-%m-%d %H:%M:%S UTC", time.gmtime()),
+                               "load": [round(x, 2) for x in os.getloadavg()],
+                               "resume": bool(args.resume)})
+    have = lambda k, label: label in out["fits"].get(k, {})
 
     def save():
         os.makedirs(os.path.dirname(os.path.abspath(args.output)), exist_ok=True)
@@ -314,35 +325,40 @@ def main(argv=None):
     for k, targets in splits.items():
         for label in ("J0 + se", "trig, order 1"):
             ident, info = timed_fit(counter, recs[k], label)
-            fits[k, label] = ident
+            fits[k, label] = ident            # (refitted on --resume: the warm start needs it)
+            if have(k, label):
+                continue
             info["error_lp"] = apply(lambda r, m=ident.model: feedforward(m, r), recs, runs,
                                      targets, Ts)
             out["fits"].setdefault(k, {})[label] = info
             print(f"fitted on {k}: {label:22s} {info['wall_s']:7.1f} s  {info['error_lp']}",
                   flush=True)
-        ident, info = timed_fit(counter, recs[k], "trig(1) + se", kernels=bounded_kernels(recs[k]))
-        info["error_lp"] = apply(lambda r, m=ident.model: feedforward(m, r), recs, runs, targets,
-                                 Ts)
-        out["fits"][k]["trig(1) + se, bounded"] = info
-        print(f"fitted on {k}: trig(1) + se, bounded   {info['wall_s']:7.1f} s  "
-              f"{info['error_lp']}", flush=True)
-        w0, c0 = time.perf_counter(), time.process_time()
-        th7 = fit_physics(recs[k], Ts)
-        wall, cpu = time.perf_counter() - w0, time.process_time() - c0
-        out["fits"][k]["seven functions"] = {
-            "wall_s": round(wall, 3), "cpu_s": round(cpu, 3),
-            "log_evidence": float(physics_evidence(recs[k], Ts)),
-            "coefficients": [float(f"{c:.6g}") for c in th7],
-            "error_lp": apply(lambda r: physics_ff(th7, r), recs, runs, targets, Ts)}
-        print(f"fitted on {k}: seven functions        {out['fits'][k]['seven functions']}",
-              flush=True)
+        if not have(k, "trig(1) + se, bounded"):
+            ident, info = timed_fit(counter, recs[k], "trig(1) + se",
+                                    kernels=bounded_kernels(recs[k]))
+            info["error_lp"] = apply(lambda r, m=ident.model: feedforward(m, r), recs, runs,
+                                     targets, Ts)
+            out["fits"][k]["trig(1) + se, bounded"] = info
+            print(f"fitted on {k}: trig(1) + se, bounded   {info['wall_s']:7.1f} s  "
+                  f"{info['error_lp']}", flush=True)
+        if not have(k, "seven functions"):
+            w0, c0 = time.perf_counter(), time.process_time()
+            th7 = fit_physics(recs[k], Ts)
+            wall, cpu = time.perf_counter() - w0, time.process_time() - c0
+            out["fits"][k]["seven functions"] = {
+                "wall_s": round(wall, 3), "cpu_s": round(cpu, 3),
+                "log_evidence": float(physics_evidence(recs[k], Ts)),
+                "coefficients": [float(f"{c:.6g}") for c in th7],
+                "error_lp": apply(lambda r: physics_ff(th7, r), recs, runs, targets, Ts)}
+            print(f"fitted on {k}: seven functions        {out['fits'][k]['seven functions']}",
+                  flush=True)
         save()
     # the slow ones: the sum from the chapter's (the package's default) start, then warm-started
     for variant, skip in (("default", args.skip_default), ("warm", args.skip_warm)):
         if skip:
             continue
         for k, targets in splits.items():
-            if variant == "warm" and k == "AC":
+            if variant == "warm" and k == "AC" or have(k, f"trig(1) + se, {variant}"):
                 continue
             kw = {} if variant == "default" else {
                 "kernels": warm_kernels(fits[k, "trig, order 1"], fits[k, "J0 + se"])}
@@ -353,7 +369,8 @@ def main(argv=None):
             print(f"fitted on {k}: trig(1) + se, {variant:8s} {info['wall_s']:7.1f} s  "
                   f"{info['error_lp']}", flush=True)
             save()
-    out["finished"] = time.strftime("%Y-%m-%d %H:%M:%S UTC", time.gmtime())
+    out["invocations"][-1]["finished"] = time.strftime("%Y-%m-%d %H:%M:%S UTC", time.gmtime())
+    out["invocations"][-1]["load_end"] = [round(x, 2) for x in os.getloadavg()]
     save()
     print("wrote", args.output)
 
