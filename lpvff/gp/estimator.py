@@ -921,7 +921,7 @@ class KernelEstimator:
             if not return_std:
                 return m
             C = self.weight_cov_[b.columns, b.columns]
-            var = np.einsum("ij,jk,ik->i", F, C, F)
+            var = np.sum((F @ C) * F, axis=1)       # diag(F C F^T) by one matrix product
             return m, np.sqrt(np.maximum(var, 0))
         k = b.kernel
         if part is not None:

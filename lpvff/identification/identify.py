@@ -213,7 +213,7 @@ class Identification:
         mean = F @ est.weight_mean_
         if not return_std:
             return mean
-        return mean, np.sqrt(np.maximum(np.einsum("ij,jk,ik->i", F, est.weight_cov_, F), 0))
+        return mean, np.sqrt(np.maximum(np.sum((F @ est.weight_cov_) * F, axis=1), 0))
 
     @property
     def model(self) -> FeedforwardModel:
