@@ -161,3 +161,34 @@ def test_held_out_residual_equals_the_ridge_solution_of_the_other_blocks(noise):
             coef = np.linalg.lstsq(A, np.r_[wn[tr], np.zeros(s.size)], rcond=None)[0]
         sse += np.sum((wn[a:b] - H[a:b] @ coef) ** 2)
     assert est.held_out_sse(5) == pytest.approx(sse * est.w_scale_**2, rel=1e-8)
+
+
+def test_a_basis_that_cannot_be_improved_is_not_tuned_again(monkeypatch):
+    """When the tuned length scale asks for a basis the rebuild cannot give (at its cap: the rebuilt
+    basis is the one in use), fit stops after one optimisation and says so in basis_note_; the
+    estimate is the one of that optimisation (the same as when the basis is judged adequate)."""
+    from lpvff.gp import estimator as E
+
+    rho, reg, w, _ = problem()
+    # the length scale held: a rebuilt basis is the one in use, as at the cap
+    ks = lambda: {"a": ConstantKernel(1.0), "s": SquaredExponential(0.5, 0.2, (1e-3, 1e3), (0.2, 0.2))}
+    ref = KernelEstimator(ks(), noise_variance=1e-2, solver="scalable", n_restarts=0).fit(rho, reg, w)
+    monkeypatch.setattr(E, "_basis_suits", lambda *a: False)       # never adequate
+    calls = []
+    real = KernelEstimator._optimize
+    monkeypatch.setattr(KernelEstimator, "_optimize", lambda self, *a, **kw: calls.append(1) or real(self, *a, **kw))
+    est = KernelEstimator(ks(), noise_variance=1e-2, solver="scalable", n_restarts=0).fit(rho, reg, w)
+    assert len(calls) == 1 and "cap" in est.basis_note_
+    grid = np.linspace(0.25, 0.75, 11)
+    np.testing.assert_allclose(est.predict("s", grid), ref.predict("s", grid), rtol=1e-12)
+
+
+def test_same_basis_compares_arrays_and_parts():
+    from lpvff.gp.basis import SumBasis, TensorHilbertBasis
+    from lpvff.gp.estimator import _same_basis
+
+    a = HilbertBasis(0.5, 0.45, 20)
+    assert _same_basis(a, HilbertBasis(0.5, 0.45, 20)) and not _same_basis(a, HilbertBasis(0.5, 0.45, 21))
+    t = TensorHilbertBasis((0.0, 0.0), (1.0, 1.0), np.array([[1, 1], [1, 2]]))
+    t2 = TensorHilbertBasis((0.0, 0.0), (1.0, 1.0), np.array([[1, 1], [2, 1]]))
+    assert _same_basis(SumBasis((t,)), SumBasis((t,))) and not _same_basis(SumBasis((t,)), SumBasis((t2,)))

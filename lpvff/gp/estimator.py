@@ -40,6 +40,7 @@ well posed without costing accuracy (see the tests).
 """
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -302,6 +303,20 @@ def _basis_suits(basis, kernel, rho_range, accuracy) -> bool:
     ell = kernel.length_scale if rr.ndim == 1 else kernel.length_scales
     want = basis_for(rr, kernel, accuracy)
     return bool(basis.adequate_for(rr, ell, accuracy) and basis.M <= 1.5 * want.M)
+
+
+def _same_basis(a, b) -> bool:
+    """Two bases (frozen dataclasses, possibly holding arrays or tuples of bases) are the same."""
+    if a is None or b is None or type(a) is not type(b):
+        return a is None and b is None
+    for f in dataclasses.fields(a):
+        x, y = getattr(a, f.name), getattr(b, f.name)
+        if isinstance(x, tuple) and x and dataclasses.is_dataclass(x[0]):
+            if len(x) != len(y) or not all(_same_basis(p, q) for p, q in zip(x, y)):
+                return False
+        elif not np.array_equal(np.asarray(x), np.asarray(y)):
+            return False
+    return True
 
 
 def _finite_rank(kernel) -> bool:
@@ -722,7 +737,13 @@ class KernelEstimator:
                 self._apply(theta0)
                 if self.solver != "scalable" or self._basis_adequate():
                     break
+                before = [b.basis for b in self.blocks]
                 self._build_features()       # length scale moved: refit the basis, re-tune from here
+                if all(_same_basis(a, b.basis) for a, b in zip(before, self.blocks)):
+                    # the basis the tuned length scale asks for is the one in use (at its cap):
+                    # tuning again would repeat the same optimisation
+                    self.basis_note_ = "the basis is at its cap and not adequate for the tuned length scale"
+                    break
                 theta0 = self._optimize(self._theta(), restarts=0)
         else:
             self._apply(theta0)
