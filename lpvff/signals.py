@@ -120,12 +120,35 @@ def _design(order: int, fraction: float, design: str = "butter"):
 
 
 def derivative(t, x, order: int = 1) -> np.ndarray:
-    """``d^order x / dt^order`` by repeated second-order central differences (one-sided at the ends)."""
+    """``d^order x / dt^order`` by repeated second-order central differences (one-sided at the ends),
+    along axis 0 (a matrix: each column)."""
     x = np.asarray(x, dtype=float)
     Ts = sample_time(t)
     for _ in range(order):
-        x = np.gradient(x, Ts, edge_order=2)
+        x = np.gradient(x, Ts, edge_order=2, axis=0)
     return x
+
+
+def smoothed_speed(t, y, window: float) -> np.ndarray:
+    """``|dy/dt|`` of the moving average of ``y`` over ``window`` seconds (first differences of
+    cumulative sums: O(N), no filter design), as many samples as ``y`` (the last value held)."""
+    Ts = sample_time(t)
+    y = np.asarray(y, dtype=float)
+    k = int(min(max(1, round(window / Ts)), max(1, y.size // 4)))
+    c = np.concatenate([[0.0], np.cumsum(y - y[0])])
+    ys = (c[k:] - c[:-k]) / k
+    v = np.abs(np.diff(ys)) / Ts
+    return np.concatenate([v, np.full(y.size - v.size, v[-1] if v.size else 0.0)])
+
+
+def causal_lowpass(t, x, corner: float) -> np.ndarray:
+    """First-order causal low-pass with its corner at ``corner`` [Hz] (the discrete pole
+    ``exp(-2 pi corner Ts)``, unit gain at DC), started at rest at ``x[0]``."""
+    from scipy import signal
+
+    p = float(np.exp(-2 * np.pi * corner * sample_time(t)))
+    x = np.asarray(x, dtype=float)
+    return signal.lfilter([1 - p], [1, -p], x, zi=[p * x[0]])[0]
 
 
 def second_derivative(t, x) -> np.ndarray:
@@ -168,6 +191,21 @@ def advance(t, x, delay: float) -> np.ndarray:
 
     t = np.asarray(t, dtype=float)
     return CubicSpline(t, x, axis=0)(np.clip(t + delay, t[0], t[-1]))
+
+
+def second_derivative_matrix(N: int, Ts: float):
+    """The sparse (CSR) matrix of :func:`second_derivative` (one-sided four-point rows at the ends)."""
+    from scipy import sparse
+
+    D = sparse.lil_matrix((N, N))
+    D.setdiag(-2.0)
+    D.setdiag(1.0, 1)
+    D.setdiag(1.0, -1)
+    D[0, :] = 0
+    D[N - 1, :] = 0
+    D[0, :4] = [2, -5, 4, -1]
+    D[N - 1, N - 4:] = [-1, 4, -5, 2]
+    return (D / Ts**2).tocsr()
 
 
 # ------------------------------------------------------------ noise level

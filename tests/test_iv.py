@@ -21,11 +21,11 @@ def one_thread():
         yield
 
 
-def test_second_difference_matrix_is_the_stencil():
+def test_second_derivative_matrix_is_the_stencil():
     rng = np.random.default_rng(0)
     t = 1e-3 * np.arange(200)
     x = rng.standard_normal(t.size)
-    np.testing.assert_allclose(iv.second_difference_matrix(t.size, 1e-3) @ x, signals.second_derivative(t, x),
+    np.testing.assert_allclose(signals.second_derivative_matrix(t.size, 1e-3) @ x, signals.second_derivative(t, x),
                                rtol=1e-12, atol=1e-6)
 
 
@@ -36,7 +36,7 @@ def test_whitening_makes_the_equation_error_white():
     U = np.linalg.qr(rng.standard_normal((N, K)))[0]
     theta_snap = 3e-5 * (1 + 0.3 * np.sin(np.linspace(0, 3, N)))
     T = iv._whitening(U, 1.5, theta_snap, Ts)
-    L = 1.5 * np.eye(N) + np.diag(theta_snap) @ iv.second_difference_matrix(N, Ts).toarray()
+    L = 1.5 * np.eye(N) + np.diag(theta_snap) @ signals.second_derivative_matrix(N, Ts).toarray()
     np.testing.assert_allclose(T @ L @ L.T @ T.T, np.eye(K), atol=1e-8)
 
 

@@ -80,3 +80,18 @@ def test_advance_is_exact_for_a_cubic_and_holds_the_ends():
     assert np.array_equal(both[:, 0], signals.advance(t, x, d))
     assert np.allclose(both[:, 1], signals.advance(t, np.sin(5 * t), d), rtol=0, atol=1e-15)
     assert np.array_equal(signals.advance(t, x, 0.0), x)
+
+
+def test_smoothed_speed_of_a_ramp_is_its_slope_and_causal_lowpass_is_the_first_order_step():
+    """smoothed_speed: a ramp's moving average moves at the ramp's slope; causal_lowpass: the
+    response to a unit step from rest is 1 - p^(k+1) with p = exp(-2 pi f Ts) (the recursion
+    y_k = p y_(k-1) + (1 - p) x_k, in closed form)."""
+    t = np.arange(500) * 1e-3
+    np.testing.assert_allclose(signals.smoothed_speed(t, 0.3 * t, 0.01), 0.3, rtol=1e-9)
+    x = np.r_[0.0, np.ones(t.size - 1)]
+    p = np.exp(-2 * np.pi * 5.0 * 1e-3)
+    k = np.arange(t.size)
+    expected = np.where(k > 0, 1 - p ** k, 0.0)
+    np.testing.assert_allclose(signals.causal_lowpass(t, x, 5.0), expected, atol=1e-12)
+    D = signals.derivative(t, np.column_stack([t**2, t**3]), 1)
+    np.testing.assert_allclose(D[5:-5], np.column_stack([2 * t, 3 * t**2])[5:-5], atol=1e-6)

@@ -306,13 +306,7 @@ MAX_NUISANCE = 20
 def _still(t, y):
     """Samples where the axis rests: the speed of a 10 ms moving average below 1e-3 of its peak
     (cumulative sums: O(N), no filter design, nothing to import)."""
-    Ts = signals.sample_time(t)
-    y = np.asarray(y, dtype=float)
-    k = int(min(max(1, round(STILL_WINDOW / Ts)), max(1, y.size // 4)))
-    c = np.concatenate([[0.0], np.cumsum(y - y[0])])
-    ys = (c[k:] - c[:-k]) / k
-    v = np.abs(np.diff(ys)) / Ts
-    v = np.concatenate([v, np.full(y.size - v.size, v[-1] if v.size else 0.0)])
+    v = signals.smoothed_speed(t, y, STILL_WINDOW)
     vmax = float(v.max()) if v.size else 0.0
     return v < STILL_SPEED * vmax if vmax > 0 else np.ones(y.size, bool)
 

@@ -26,7 +26,7 @@ unweighted first pass supplies them.  The equations are fitted by the package's 
 from __future__ import annotations
 
 import numpy as np
-from scipy import linalg, signal, sparse
+from scipy import linalg, sparse
 
 from lpvff import signals
 from lpvff.gp.basis import HilbertBasis
@@ -44,12 +44,9 @@ MIN_IV_SAMPLES = 50
 
 def reference_instruments(t, r, n_filters: int = 3, filter_hz: float = 3.0) -> list:
     """``r - r[0]`` and ``n_filters`` cascaded causal first-order low-passes of it (corner ``filter_hz``)."""
-    Ts = signals.sample_time(t)
-    p = float(np.exp(-2 * np.pi * filter_hz * Ts))
     xs = [np.asarray(r, dtype=float) - float(r[0])]
     for _ in range(int(n_filters)):
-        x = xs[-1]
-        xs.append(signal.lfilter([1 - p], [1, -p], x, zi=[p * x[0]])[0])
+        xs.append(signals.causal_lowpass(t, xs[-1], filter_hz))
     return xs
 
 
@@ -66,23 +63,10 @@ def instrument_matrix(t, rho, xs, basis: HilbertBasis) -> np.ndarray:
     return Z / np.where(rms > 0, rms, 1.0)
 
 
-def second_difference_matrix(N: int, Ts: float) -> sparse.csr_matrix:
-    """The sparse matrix of :func:`lpvff.signals.second_derivative` (one-sided four-point rows at the ends)."""
-    D = sparse.lil_matrix((N, N))
-    D.setdiag(-2.0)
-    D.setdiag(1.0, 1)
-    D.setdiag(1.0, -1)
-    D[0, :] = 0
-    D[N - 1, :] = 0
-    D[0, :4] = [2, -5, 4, -1]
-    D[N - 1, N - 4:] = [-1, 4, -5, 2]
-    return (D / Ts**2).tocsr()
-
-
 def _whitening(U, theta_a: float, theta_snap_on_data, Ts: float) -> np.ndarray:
     """``C^-T U^T`` with ``C^T C = U^T L L^T U``, ``L = theta_a I + diag(theta_snap) D2``."""
     N = U.shape[0]
-    Lt = theta_a * sparse.identity(N) + second_difference_matrix(N, Ts).T @ sparse.diags(theta_snap_on_data)
+    Lt = theta_a * sparse.identity(N) + signals.second_derivative_matrix(N, Ts).T @ sparse.diags(theta_snap_on_data)
     V = Lt @ U
     C = linalg.cholesky(V.T @ V, lower=False)
     return linalg.solve_triangular(C, U.T, trans="T")

@@ -516,8 +516,8 @@ class Reference:
             rho = np.asarray(rho, dtype=float)
             if rho.shape[0] != t.size:
                 raise LpvffError(f"rho has {rho.shape[0]} samples, the reference {t.size}")
-            d1 = np.gradient(rho, signals.sample_time(t), axis=0, edge_order=2)
-            d2 = np.gradient(d1, signals.sample_time(t), axis=0, edge_order=2)
+            d1 = signals.derivative(t, rho, 1)
+            d2 = signals.derivative(t, d1, 1)
             P = np.array([rho, d1, d2])
         return cls(t, R, P)
 
