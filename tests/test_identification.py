@@ -138,3 +138,19 @@ def test_options_object_equals_the_settings_by_name_and_holding_the_optimum_give
     np.testing.assert_allclose(held.theta("snap", rho), by_name.theta("snap", rho), rtol=1e-7)
     with pytest.raises(LpvffError, match="unknown setting.*lengthscale"):
         identify(d.t, d.u, d.y, d.rho, lengthscale=0.1)
+
+
+@pytest.mark.parametrize("method", ["lowpass", "raw"])
+def test_progress_is_called_once_per_experiment_and_once_for_the_fit(there_and_back, method):
+    """The command line's progress line moves during identify: progress_steps(k) calls for k
+    experiments, whichever processing."""
+    from lpvff.identification.identify import progress_steps
+
+    d = there_and_back
+    half = d.t.size // 2
+    experiment = (np.arange(d.t.size) >= half).astype(int)
+    t = np.r_[d.t[:half], d.t[half:] - d.t[half]]
+    calls = []
+    identify(t, d.u, d.y, d.rho, experiment=experiment, method=method, n_restarts=0,
+             progress=lambda: calls.append(1))
+    assert len(calls) == progress_steps(2) == 3

@@ -26,11 +26,11 @@ from collections.abc import Mapping, Sequence
 import numpy as np
 
 from lpvff import __version__
-from lpvff.data.io import (Record, StagedFiles, check_json_depth, check_output_path, load_record, load_reference,
-                          write_csv)
+from lpvff.data.io import (Record, StagedFiles, check_json_depth, check_output_path, experiment_slices, load_record,
+                          load_reference, write_csv)
 from lpvff.errors import DataError, LpvffError
 from lpvff.data.faults import screen
-from lpvff.identification.identify import identify_record
+from lpvff.identification.identify import identify_record, progress_steps
 from lpvff.model.spec import ModelSpec, Reference, load_model
 from lpvff.cli.progress import Progress
 from lpvff.signals import lowpass
@@ -288,9 +288,11 @@ def cmd_identify(args) -> int:
         from lpvff.gp.distributed import reduction_on
 
         cluster = reduction_on(args.workers, args.scheduler)
-    with cluster, progress.stage(f"identifying ({record.n} samples, {len(spec.columns)} parameters)"):
+    steps = progress_steps(len(experiment_slices(record.n, record.experiment)))
+    with cluster, progress.stage(f"identifying ({record.n} samples, {len(spec.columns)} parameters)",
+                                 total=steps) as step:
         ident, result = identify_record(record, spec=spec, solver=args.solver, method=args.method,
-                                        noise_model=args.noise_model)
+                                        noise_model=args.noise_model, progress=step)
     progress.done()
     result = {**result, "faults": faults.as_dict()}
     _check_sign(args.data, spec, result)

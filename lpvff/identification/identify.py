@@ -368,6 +368,9 @@ class IdentifyOptions:
     ``n_restarts`` and ``random_state`` of the optimiser; with ``integrate`` the length scale of a
     one-dimensional SE term is integrated out of the posterior (noisy fits only,
     :func:`lpvff.gp.estimator.integrate_length_scale`).
+
+    ``progress``: a function called once per experiment prepared and once when the estimator is
+    fitted (the command line's progress line: ``progress_steps(n_experiments)`` calls in all).
     """
 
     method: str = "lowpass"
@@ -386,6 +389,7 @@ class IdentifyOptions:
     n_restarts: int = 2
     random_state: int = 0
     integrate: bool = True
+    progress: object = None
 
     def with_(self, **changes) -> "IdentifyOptions":
         """A copy with ``changes``; an unknown name is a one-line error."""
@@ -472,6 +476,7 @@ def identify(t, u, y, rho, *, spec: ModelSpec | None = None, experiment=None, w=
     increments = noise_model == "increments"
     friction = any(t.regressor in FRICTION for t in spec.terms)
     for k, s in enumerate(parts):
+        _advance(opts)
         ts, ys, ws = t[s], y[s], w[s]
         n_e = ts.size
         o = rest_origin(ts, ys)
@@ -658,7 +663,7 @@ def _term_of(spec: ModelSpec, column: str) -> str:
 def _fit_raw(spec, t, y, rho, w, parts, cutoff, sig, o: IdentifyOptions, noise_model="w",
              stick_fraction=STICK_FRACTION):
     smooth = [signals.lowpass(t[s], y[s], cutoff) for s in parts]
-    regs = [model_regressors(spec, t[s], y[s], smooth=smooth[k]) for k, s in enumerate(parts)]
+    regs = [_advance(o) or model_regressors(spec, t[s], y[s], smooth=smooth[k]) for k, s in enumerate(parts)]
     reg = {c: np.concatenate([r[c] for r in regs]) for c in spec.columns}
     reg.update(_sources(spec, t, rho, parts, smooth, [lambda A: A] * len(parts)))
     if noise_model == "increments":
@@ -677,6 +682,11 @@ def _fit_raw(spec, t, y, rho, w, parts, cutoff, sig, o: IdentifyOptions, noise_m
                                o.with_(integrate=False), noisy=False)
     proc = Processing("raw", cutoff, 1, sig, np.arange(t.size), len(parts), samples=t.size)
     return _fit(spec, rho, reg, w, proc, _rho_range(rho), o.with_(integrate=False), noisy=False)
+
+
+def _advance(o: IdentifyOptions) -> None:
+    if o.progress is not None:
+        o.progress()
 
 
 def _fit(spec, rho, reg, w, proc, rho_range, o: IdentifyOptions, noisy, operator=None, fitted_rho=None):
@@ -706,6 +716,7 @@ def _fit(spec, rho, reg, w, proc, rho_range, o: IdentifyOptions, noisy, operator
                           optimize=o.optimize, n_restarts=o.n_restarts, random_state=o.random_state,
                           operator=operator)
     est.fit(rho, reg, w)
+    _advance(o)
     reg = {c: v.column() if isinstance(v, SourceRegressor) else v for c, v in reg.items()}
     if operator is not None:
         # the estimator saw the increments: the Identification's data are those it fitted
@@ -907,9 +918,14 @@ def to_json(ident: Identification, n: int | None = None) -> dict:
     return out
 
 
+def progress_steps(n_experiments: int) -> int:
+    """How many times :func:`identify` calls its ``progress`` on a record of ``n_experiments``."""
+    return int(n_experiments) + 1
+
+
 def identify_record(record, spec: ModelSpec | None = None, solver: str = "scalable", method: str = "lowpass",
-                    noise_model: str | None = None):
+                    noise_model: str | None = None, progress=None):
     """The ``identify`` command's computation on a :class:`~lpvff.data.io.Record`: ``(Identification, JSON dict)``."""
     ident = identify(record.t, record.u, record.y, record.rho, spec=spec, experiment=record.experiment,
-                     solver=solver, method=method, noise_model=noise_model)
+                     solver=solver, method=method, noise_model=noise_model, progress=progress)
     return ident, to_json(ident, n=record.n)
