@@ -928,6 +928,7 @@ class KernelEstimator:
             F[:, cols[drop]] = 0.0
         return F * (self.w_scale_ / b.scale)
 
+    @limits_blas
     def predict(self, name: str, rho_star, derivative: int = 0, return_std: bool = False, part=None):
         """Posterior mean (and standard deviation) of ``d^derivative theta_name / d rho^derivative``.
 
@@ -1098,6 +1099,7 @@ class LengthScaleMixture:
     def _active(self):
         return [(wk, c) for wk, c in zip(self.weights, self.components) if wk > 1e-12]
 
+    @limits_blas
     def predict(self, name: str, rho_star, derivative: int = 0, return_std: bool = False):
         """Mixture mean (and standard deviation) of ``d^derivative theta_name / d rho^derivative``."""
         parts = [(wk, c.predict(name, rho_star, derivative, True)) for wk, c in self._active()]

@@ -186,6 +186,7 @@ class Identification:
     def theta(self, name: str, rho, derivative=0, return_std: bool = False):
         return self.posterior.predict(name, rho, derivative, return_std)
 
+    @limits_blas
     def theta_sum(self, names, rho, return_std: bool = False):
         """Posterior mean (and standard deviation) of ``sum_i theta_i(rho)`` over the columns ``names``.
 
