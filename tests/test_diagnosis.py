@@ -374,3 +374,15 @@ def test_line_scan_equals_a_least_squares_fit_per_wavenumber(monkeypatch):
     out = D._sin_cos_sse(x, res, k)
     np.testing.assert_allclose(out, ref, rtol=1e-10)
     assert abs(1 / k[np.argmin(out)] - 0.013) < 0.5 * (1 / 76.5 - 1 / 77.0) + 1e-4
+
+
+def test_delays_stop_only_past_the_peak_and_well_below_it():
+    """The delay grid is fitted in increasing order until the evidence has fallen DELAY_FALLS
+    times in a row and lies 2 x threshold below the best: a rising run (a delay to be found) is
+    never cut, nor a shallow fall."""
+    th = D.THRESHOLD
+    assert not D._delays_done([1.0, 5.0, 9.0, 14.0], th)                       # still rising
+    assert not D._delays_done([50.0, 40.0, 35.0, 32.0], th)                    # falling, < 20 below
+    assert D._delays_done([50.0, 40.0, 30.0, 25.0], th)                        # 25 below the best
+    assert not D._delays_done([50.0, 40.0, 20.0, 25.0], th)                    # not falling in a row
+    assert not D._delays_done([-1.0, -5.0, -30.0], th)                         # too few fitted

@@ -419,62 +419,82 @@ def _step_parameters(effect, spec: ModelSpec, ident: Identification, searched: d
     return params
 
 
+DELAY_FALLS = 3
+"""The delays are fitted in increasing order until the evidence has fallen at this many in a row
+and lies twice the threshold below the best one fitted (the evidence is smooth in the delay: past
+its peak it keeps falling; the search penalty still counts every delay of the grid)."""
+
+
+def _delays_done(gains: list, threshold: float) -> bool:
+    """Whether the delays still to come need no fit (:data:`DELAY_FALLS`)."""
+    if len(gains) <= DELAY_FALLS:
+        return False
+    falling = all(b < a for a, b in zip(gains[-DELAY_FALLS - 1:-1], gains[-DELAY_FALLS:]))
+    return falling and gains[-1] < max(gains) - 2 * threshold
+
+
 GOLDEN_STEPS = 8
 """Evidence evaluations of the golden-section refinement of a period or a frequency."""
 
 
-def _refined(scored, fit, ident, lml0, threshold, table):
-    """The best cogging and disturbance candidates, refined by evidence (golden section over half a
-    line width about the residual's line, :data:`GOLDEN_STEPS` fits) when they may pass the threshold.
+LINE_EFFECTS = {"cogging": "period", "disturbance": "frequency"}
+"""The effects found at a line of the residual, and the quantity their refinement moves."""
 
-    Every point is a full fit: the evidence at the unrefined candidate's hyperparameters was tried
-    instead (one evaluation per point) and misled the search, 0.3025 Hz for a 0.30 Hz disturbance
-    (tests/test_diagnosis.py), because hyperparameters tuned at the residual's coarse line are
-    not those of the true frequency."""
-    out = [s for s in scored if s[1] not in ("cogging", "disturbance")]
-    for effect, key in (("cogging", "period"), ("disturbance", "frequency")):
-        group = [s for s in scored if s[1] == effect]
-        if not group:
-            continue
-        best = max(group, key=lambda s: s[0])
-        if best[0] > threshold:
-            score, _, spec0, searched, cand, row = best
-            term = spec0.terms[-1]
-            rest = ModelSpec(spec0.terms[:-1], spec0.integrations, spec0.delay, spec0.noise)
-            x0 = 1 / term.period if key == "period" else term.frequency
-            half = 0.5 / row["extent"]
-            cache = {}
 
-            def gain(x):
-                if x not in cache:
-                    kwt = {"period": 1 / x} if key == "period" else {"frequency": x, "role": "nuisance"}
-                    sp = rest.with_terms(Term(term.name, term.regressor, **kwt))
-                    try:
-                        c = fit(sp)
-                        cache[x] = (c.estimator.log_marginal_likelihood_physical() - lml0, sp, c)
-                    except LpvffError:
-                        cache[x] = (-np.inf, sp, None)
-                return cache[x][0]
+def _best_lines(scored) -> list:
+    """``scored`` with only the best candidate of each line effect (the others are not tried)."""
+    best = {}
+    for s in scored:
+        if s[1] in LINE_EFFECTS and (s[1] not in best or s[0] > best[s[1]][0]):
+            best[s[1]] = s
+    return [s for s in scored if s[1] not in LINE_EFFECTS] + list(best.values())
 
-            a, b = x0 - half, x0 + half
-            g = (np.sqrt(5) - 1) / 2
-            c1, c2 = b - g * (b - a), a + g * (b - a)
-            for _ in range(GOLDEN_STEPS):
-                if gain(c1) > gain(c2):
-                    b, c2 = c2, c1
-                    c1 = b - g * (b - a)
-                else:
-                    a, c1 = c1, c2
-                    c2 = a + g * (b - a)
-            xb = max(cache, key=lambda x: cache[x][0])
-            gb, sp, c = cache[xb]
-            if gb > row["gain"]:
-                value = 1 / xb if key == "period" else xb
-                row = dict(row, gain=float(gb), **{key: float(value)}, refined="evidence")
-                table.append(row)
-                best = (gb - row["penalty"], effect, sp, {key: value}, c, row)
-        out.append(best)
-    return out
+
+def _refined(best, fit, lml0, table):
+    """A cogging or disturbance candidate refined by evidence: a golden section over half a line
+    width about the residual's line (:data:`GOLDEN_STEPS` fits); the refined candidate when its gain
+    is higher (its row added to ``table``), else ``best`` itself.
+
+    Every point is a full fit: the evidence at the unrefined candidate's hyperparameters was tried instead (one evaluation
+    per point) and misled the search, 0.3025 Hz for a 0.30 Hz disturbance (tests/test_diagnosis.py),
+    because hyperparameters tuned at the residual's coarse line are not those of the true frequency."""
+    score, effect, spec0, searched, cand, row = best
+    key = LINE_EFFECTS[effect]
+    term = spec0.terms[-1]
+    rest = ModelSpec(spec0.terms[:-1], spec0.integrations, spec0.delay, spec0.noise)
+    x0 = 1 / term.period if key == "period" else term.frequency
+    half = 0.5 / row["extent"]
+    cache = {}
+
+    def gain(x):
+        if x not in cache:
+            kwt = {"period": 1 / x} if key == "period" else {"frequency": x, "role": "nuisance"}
+            sp = rest.with_terms(Term(term.name, term.regressor, **kwt))
+            try:
+                c = fit(sp)
+                cache[x] = (c.estimator.log_marginal_likelihood_physical() - lml0, sp, c)
+            except LpvffError:
+                cache[x] = (-np.inf, sp, None)
+        return cache[x][0]
+
+    a, b = x0 - half, x0 + half
+    g = (np.sqrt(5) - 1) / 2
+    c1, c2 = b - g * (b - a), a + g * (b - a)
+    for _ in range(GOLDEN_STEPS):
+        if gain(c1) > gain(c2):
+            b, c2 = c2, c1
+            c1 = b - g * (b - a)
+        else:
+            a, c1 = c1, c2
+            c2 = a + g * (b - a)
+    xb = max(cache, key=lambda x: cache[x][0])
+    gb, sp, c = cache[xb]
+    if not gb > row["gain"]:
+        return best
+    value = 1 / xb if key == "period" else xb
+    row = dict(row, gain=float(gb), **{key: float(value)}, refined="evidence")
+    table.append(row)
+    return (gb - row["penalty"], effect, sp, {key: value}, c, row)
 
 
 @limits_blas
@@ -516,18 +536,27 @@ def diagnose(record: Record, spec: ModelSpec | None = None, validation: Record |
         cv0 = ident.estimator.held_out_sse(CV_FOLDS)
         err0 = model_error(ident.model, record)
         scored = []
+        delays = []                 # the gains of the delays fitted so far, in increasing delay
         for effect, cand_spec, searched, trials in _candidates(current, ident, record, effects):
+            if effect == "delay" and _delays_done(delays, threshold):
+                continue
             try:
                 cand = fit(cand_spec)
             except LpvffError as exc:
                 table.append({"effect": effect, **searched, "rejected": str(exc)})
                 continue
             gain = cand.estimator.log_marginal_likelihood_physical() - lml0
+            if effect == "delay":
+                delays.append(gain)
             row = {"effect": effect, **{k: (float(v) if k != "over" else v) for k, v in searched.items()},
                    "gain": float(gain), "penalty": float(np.log(trials))}
             scored.append((gain - np.log(trials), effect, cand_spec, searched, cand, row))
             table.append(row)
-        scored = _refined(scored, fit, ident, lml0, threshold, table)
+        # the best line of each kind is refined before the order is set: a refined line can
+        # overtake a candidate that would pass (refining a line only when its turn came was tried:
+        # a force of the position then took the place of a cogging force, tests/test_diagnosis.py)
+        scored = [_refined(s, fit, lml0, table) if s[1] in LINE_EFFECTS and s[0] > threshold else s
+                  for s in _best_lines(scored)]
         passing = None
         for score, effect, cand_spec, searched, cand, row in sorted(scored, key=lambda s: s[0], reverse=True):
             if not score > threshold:
