@@ -21,7 +21,7 @@ def clean_env(monkeypatch):
 def test_limit_follows_the_environment(clean_env):
     assert blas_limit() == 1
     clean_env.setenv("OPENBLAS_NUM_THREADS", "2")
-    assert blas_limit() is None                       # the user's choice is kept
+    assert blas_limit() == 1          # the process's pools do not change the package's results
     clean_env.setenv(LIMIT_ENV, "3")
     assert blas_limit() == 3
     clean_env.setenv(LIMIT_ENV, "0")

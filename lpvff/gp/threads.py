@@ -4,14 +4,15 @@ The package's linear algebra is many small and medium problems (QR factors of a 
 Cholesky factors of a few hundred, thousands of likelihood evaluations). A multi-threaded OpenBLAS
 spends more time waking and synchronising its threads on such problems than it saves: on a 2-core
 machine ``identify`` of a 3000-sample record ran 1.3-2.5 times slower with ``OPENBLAS_NUM_THREADS``
-unset than with it set to 1 (issue 18), and results moved in the last digits with the thread count.
-So the heavy computations run under :func:`limited_blas` (via :func:`limits_blas`), with
-:mod:`threadpoolctl`:
+unset than with it set to 1 (issue 18), and results moved with the thread count: with
+``OPENBLAS_NUM_THREADS=2`` the robot's kernel fits of chapter 7 ended at hyperparameters that differ
+in the fourth digit. So the heavy computations run under :func:`limited_blas` (via
+:func:`limits_blas`), with :mod:`threadpoolctl`, whatever the thread pools of the process:
 
-* ``LPVFF_BLAS_THREADS=N`` sets the limit explicitly (``0``: no limit);
-* otherwise, when the user has set ``OPENBLAS_NUM_THREADS``, ``OMP_NUM_THREADS``,
-  ``MKL_NUM_THREADS`` or ``BLIS_NUM_THREADS``, their choice is kept;
-* otherwise BLAS runs on :data:`DEFAULT_THREADS` thread.
+* ``LPVFF_BLAS_THREADS=N`` sets the limit explicitly (``0``: no limit, BLAS as the process has it);
+* otherwise BLAS runs on :data:`DEFAULT_THREADS` thread, also when ``OPENBLAS_NUM_THREADS``,
+  ``OMP_NUM_THREADS``, ``MKL_NUM_THREADS`` or ``BLIS_NUM_THREADS`` is set (they set the thread
+  pools of the rest of the process): the package's results are then the same under any of them.
 """
 from __future__ import annotations
 
@@ -38,8 +39,6 @@ def blas_limit() -> int | None:
         except ValueError:
             raise ValueError(f"{LIMIT_ENV}={value!r} is not a whole number of threads") from None
         return None if n <= 0 else n
-    if any(os.environ.get(k, "").strip() for k in USER_ENV):
-        return None
     return DEFAULT_THREADS
 
 
