@@ -455,9 +455,10 @@ def _refined(best, fit, lml0, table):
     width about the residual's line (:data:`GOLDEN_STEPS` fits); the refined candidate when its gain
     is higher (its row added to ``table``), else ``best`` itself.
 
-    Every point is a full fit: the evidence at the unrefined candidate's hyperparameters was tried instead (one evaluation
-    per point) and misled the search, 0.3025 Hz for a 0.30 Hz disturbance (tests/test_diagnosis.py),
-    because hyperparameters tuned at the residual's coarse line are not those of the true frequency."""
+    Every point is a full fit: the evidence at the unrefined candidate's hyperparameters was tried
+    instead (one evaluation per point) and misled the search, 0.3025 Hz for a 0.30 Hz disturbance
+    (tests/test_diagnosis.py): hyperparameters tuned at the residual's coarse line are not those of
+    the true frequency."""
     score, effect, spec0, searched, cand, row = best
     key = LINE_EFFECTS[effect]
     term = spec0.terms[-1]

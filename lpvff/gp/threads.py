@@ -43,15 +43,13 @@ def blas_limit() -> int | None:
 
 
 _state = threading.local()        # the limit in force in this thread's outermost limited block
-_controllers: list = []
 
 
+@functools.lru_cache(maxsize=1)
 def _controller() -> ThreadpoolController:
     # finding the loaded BLAS libraries costs about 5 ms: done once, at the first limited block
     # (numpy's and scipy's BLAS are loaded by then: the callers import scipy.linalg)
-    if not _controllers:
-        _controllers.append(ThreadpoolController())
-    return _controllers[0]
+    return ThreadpoolController()
 
 
 @contextmanager

@@ -31,6 +31,7 @@ gives the :class:`lpvff.model.spec.FeedforwardModel` and the contract's JSON.
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -254,10 +255,11 @@ class Identification:
                 points = self.rho
             role = " (nuisance: fitted, not in the feedforward)" if term.nuisance else ""
             for c in term.columns:
-                mean, sd = self.theta(c, points, return_std=True)
-                if term.kernel == "constant":
+                if term.kernel == "constant":      # one value: evaluated once, with its band
+                    mean, sd = self.theta(c, points[:1], return_std=True)
                     value = f"{float(mean[0]):.6g} +- {float(sd[0]):.2g}"
-                else:
+                else:                              # its range: the mean alone
+                    mean = self.theta(c, points)
                     value = f"{float(np.min(mean)):.6g} .. {float(np.max(mean)):.6g} over {term.over}"
                 lines.append(f"    {c:30s} {value}{role}")
         q = fit_quality(self)
@@ -390,7 +392,7 @@ class IdentifyOptions:
     n_restarts: int = 2
     random_state: int = 0
     integrate: bool = True
-    progress: object = None
+    progress: Callable[[], None] | None = None
 
     def with_(self, **changes) -> "IdentifyOptions":
         """A copy with ``changes``; an unknown name is a one-line error."""
@@ -664,7 +666,10 @@ def _term_of(spec: ModelSpec, column: str) -> str:
 def _fit_raw(spec, t, y, rho, w, parts, cutoff, sig, o: IdentifyOptions, noise_model="w",
              stick_fraction=STICK_FRACTION):
     smooth = [signals.lowpass(t[s], y[s], cutoff) for s in parts]
-    regs = [_advance(o) or model_regressors(spec, t[s], y[s], smooth=smooth[k]) for k, s in enumerate(parts)]
+    regs = []
+    for k, s in enumerate(parts):
+        _advance(o)
+        regs.append(model_regressors(spec, t[s], y[s], smooth=smooth[k]))
     reg = {c: np.concatenate([r[c] for r in regs]) for c in spec.columns}
     reg.update(_sources(spec, t, rho, parts, smooth, [lambda A: A] * len(parts)))
     if noise_model == "increments":
