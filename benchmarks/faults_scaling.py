@@ -95,7 +95,7 @@ def folder(n: int = 10_000_000) -> None:
 
 
 def theta() -> None:
-    from lpvff.identification.identify import identify_record
+    from lpvff.identification.batches import identify_record
     from lpvff.systems.plant import TwoMassSpringDamper
 
     d = clean_experiment()

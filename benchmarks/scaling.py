@@ -269,7 +269,7 @@ out = {}
 t = T(); import numpy as np; out["import numpy"] = T() - t
 t = T(); import lpvff.cli.main, lpvff.data.io; out["import lpvff.cli.main, lpvff.data.io"] = T() - t
 t = T(); import scipy.linalg, scipy.optimize; out["import scipy.linalg, scipy.optimize (the estimator)"] = T() - t
-t = T(); import lpvff.identification.identify; out["import lpvff.identification.identify"] = T() - t
+t = T(); import lpvff.identification.batches; out["import lpvff.identification.batches"] = T() - t
 from lpvff.gp import estimator
 timers = {"fit: basis and features, blocked QR (one pass per basis)": 0.0, "fit: hyperparameter search": 0.0,
           "fit (total)": 0.0}
@@ -283,7 +283,7 @@ KE._optimize = timed(KE._optimize, "fit: hyperparameter search")
 KE.fit = timed(KE.fit, "fit (total)")
 t = T(); rec = lpvff.data.io.load_record(sys.argv[1]); lpvff.data.io.check_rho_spread(rec)
 out["load and check the record"] = T() - t
-t = T(); result = lpvff.identification.identify.identify_record(rec, solver="scalable"); total = T() - t
+t = T(); result = lpvff.identification.batches.identify_record(rec, solver="scalable"); total = T() - t
 fit = timers.pop("fit (total)")
 out["w, filtering, regressors (identify before the fit)"] = total - fit
 out.update(timers)

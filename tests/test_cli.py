@@ -82,7 +82,7 @@ def small_benchmark():
 def real_identify_result(record, spec=None, solver="scalable", **kw):
     """The command's own computation (``identify_record``) on the record the command line passes: the
     tests below wrap it to see what the command line hands over, and read a real result."""
-    from lpvff.identification.identify import identify_record
+    from lpvff.identification.batches import identify_record
 
     return identify_record(record, spec=spec, solver=solver, **kw)
 

@@ -26,11 +26,12 @@ from collections.abc import Mapping, Sequence
 import numpy as np
 
 from lpvff import __version__
-from lpvff.data.io import (Record, StagedFiles, check_json_depth, check_output_path, experiment_slices, load_record,
+from lpvff.data.io import (Record, StagedFiles, check_json_depth, check_output_path, load_record,
                           load_reference, write_csv)
 from lpvff.errors import DataError, LpvffError
 from lpvff.data.faults import screen
-from lpvff.identification.identify import identify_record, progress_steps
+from lpvff.identification.batches import batch_plan, identify_in_batches, identify_record, record_steps
+from lpvff.identification.identify import IdentifyOptions
 from lpvff.model.spec import ModelSpec, Reference, load_model
 from lpvff.cli.progress import Progress
 from lpvff.signals import lowpass
@@ -281,18 +282,29 @@ def cmd_identify(args) -> int:
     progress = Progress(quiet=args.quiet)
     with progress.stage(f"reading {args.data}"):
         record = load_record(args.data)
-    with progress.stage(f"screening {args.data} for faults"):
-        record, faults = screen(record, purpose="identify")
+    plan = batch_plan(record, spec, IdentifyOptions(solver=args.solver, method=args.method,
+                                                    noise_model=args.noise_model))
+    if plan is None:
+        with progress.stage(f"screening {args.data} for faults"):
+            record, faults = screen(record, purpose="identify")
     cluster = contextlib.nullcontext()
-    if args.workers is not None or args.scheduler is not None:
+    if plan is None and (args.workers is not None or args.scheduler is not None):
         from lpvff.gp.distributed import reduction_on
 
         cluster = reduction_on(args.workers, args.scheduler)
-    steps = progress_steps(len(experiment_slices(record.n, record.experiment)))
-    with cluster, progress.stage(f"identifying ({record.n} samples, {len(spec.columns)} parameters)",
-                                 total=steps) as step:
-        ident, result = identify_record(record, spec=spec, solver=args.solver, method=args.method,
-                                        noise_model=args.noise_model, progress=step)
+    elif plan is not None and args.scheduler is not None:
+        _warn("lpvff identify", f"{args.data} is identified in batches on this machine's processes (each reads "
+              "its rows from the file); --scheduler is used for records that are identified in memory")
+    if plan is None:
+        with cluster, progress.stage(f"identifying ({record.n} samples, {len(spec.columns)} parameters)",
+                                     total=record_steps(record, None)) as step:
+            ident, result = identify_record(record, spec=spec, solver=args.solver, method=args.method,
+                                            noise_model=args.noise_model, progress=step)
+    else:
+        # too long to hold: each batch of whole experiments is screened as it is read
+        with progress.stage(f"identifying ({record.n} samples in {len(plan.batches)} batches, each screened "
+                            f"as it is read; {len(spec.columns)} parameters)", total=plan.steps) as step:
+            ident, result, faults = identify_in_batches(record, plan, processes=args.workers, progress=step)
     progress.done()
     result = {**result, "faults": faults.as_dict()}
     _check_sign(args.data, spec, result)

@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import mmap
 import os
 import re
 import shutil
@@ -112,10 +113,13 @@ _JSON_STRING = re.compile(r'"(?:\\.|[^"\\])*"')
 _RHO_K = re.compile(r"rho_(\d+)")
 
 
-def _blocks(start: int, stop: int, size: int | None = None) -> Iterator[tuple[int, int]]:
+def _blocks(start: int, stop: int, size: int | None = None, of=()) -> Iterator[tuple[int, int]]:
+    """``(lo, hi)`` rows of consecutive blocks; the pages of the memory-mapped columns ``of`` are
+    handed back (:func:`release`) after each block, so that a pass holds one block of them."""
     size = size or BLOCK
     for lo in range(start, stop, size):
         yield lo, min(stop, lo + size)
+        release(*of)
 
 
 # --------------------------------------------------------------------------
@@ -140,6 +144,14 @@ def _as_vector(name: str, value, source: str = "") -> np.ndarray:
     return np.ascontiguousarray(arr, dtype=np.float64)
 
 
+def _file_column(name: str, raw, source: str) -> np.ndarray:
+    """A column as read from a file: an integer ``experiment`` column as it is (an int64 memory map
+    stays one: no 0.8 GB float copy of a 1e8-row labelling), every other one by :func:`_as_vector`."""
+    if name == EXPERIMENT and raw.dtype == np.int64 and raw.ndim == 1:
+        return raw
+    return _as_vector(name, raw, source)
+
+
 def _as_rho(value, source: str = "") -> np.ndarray:
     arr = np.asarray(value)
     if arr.ndim == 2 and arr.shape[1] >= 1 and arr.shape[0] != 1:
@@ -158,7 +170,7 @@ def _experiment_bounds(e: np.ndarray, path: str = "",
     n = e.size
     bounds: list[list[int]] = []
     seen: dict[int, int] = {}
-    for lo, hi in _blocks(0, n):
+    for lo, hi in _blocks(0, n, of=(e,)):
         blk = np.asarray(e[lo:hi])
         if blk.dtype.kind == "f":
             bad = ~np.isfinite(blk) | (blk != np.round(blk)) | (np.abs(blk) > 2.0**53)
@@ -640,7 +652,7 @@ def _read_npz(path: str, needed: Sequence[str]):
                 raise DataError(f"{path}: column '{c}' holds Python objects, not numbers") from None
             except Exception as exc:  # corrupted member
                 raise DataError(f"{path}: column '{c}' cannot be read ({exc})") from None
-            arrays[c] = _as_vector(c, raw, path)
+            arrays[c] = _file_column(c, raw, path)
 
     def where(row: int) -> str:
         return f"row {row}"
@@ -661,7 +673,7 @@ def _read_folder(path: str, needed: Sequence[str]):
             ) from None
         except Exception:  # bad magic, truncated header, an object array, ...
             raise DataError(f"{path}: column '{c}' ({c}.npy) is not a valid .npy file of numbers") from None
-        arrays[c] = _as_vector(c, raw, path)
+        arrays[c] = _file_column(c, raw, path)
 
     def where(row: int) -> str:
         return f"row {row}"
@@ -686,7 +698,7 @@ def _check_arrays(
     if n < min_samples:
         raise DataError(f"{path}: too short: {n} samples, at least {min_samples} needed")
     for c, a in arrays.items():
-        for lo, hi in _blocks(0, n):
+        for lo, hi in _blocks(0, n, of=(a,)):
             bad = ~np.isfinite(a[lo:hi])
             if bad.any():
                 i = lo + int(np.argmax(bad))
@@ -705,6 +717,7 @@ def _check_arrays(
         _check_time(path, arrays["t"], where, bounds)
     if "u" in arrays:
         _check_saturation(path, arrays["u"], where)
+    release(*arrays.values())
     return bounds
 
 
@@ -720,8 +733,12 @@ def _check_time(path: str, t: np.ndarray, where: Callable[[int], str],
     if e0 - s0 < 2:
         return
     h = float(np.median(np.diff(t[s0:min(e0, s0 + BLOCK + 1)])))
+    last = 0
     for label, start, stop in bounds:
         inside = f" (experiment {label})" if label is not None else ""
+        if stop - last > BLOCK:           # hand back the pages read, a block at a time
+            release(t)
+            last = stop
         for lo, hi in _blocks(start, stop - 1):
             seg = np.asarray(t[lo:hi + 1])
             dt = np.diff(seg)
@@ -753,7 +770,7 @@ def _runs_at(a: np.ndarray, value: float, min_len: int) -> list[tuple[int, int]]
     runs: list[tuple[int, int]] = []
     open_start = -1  # start of a run that reaches the end of the previous block
     n = a.size
-    for lo, hi in _blocks(0, n):
+    for lo, hi in _blocks(0, n, of=(a,)):
         mask = np.asarray(a[lo:hi]) == value
         padded = np.concatenate(([False], mask, [False])).astype(np.int8)
         edges = np.diff(padded)
@@ -878,11 +895,32 @@ def load_reference(path, min_samples: int = MIN_REFERENCE_SAMPLES) -> Record:
     return load_record(path, columns=REFERENCE_COLUMNS, min_samples=min_samples)
 
 
+def release(*columns) -> None:
+    """Hand the pages of memory-mapped columns back to the kernel (``madvise(MADV_DONTNEED)``).
+
+    A folder's columns are memory maps: every page that a check or a batch reads stays in the
+    process's resident memory until the map is unmapped, so a pass over a 1e8-row folder would hold
+    the whole file (0.8 GB a column).  After a pass, the pages are dropped from the process (the file
+    stays in the page cache and is read again on the next touch); other arrays are left alone."""
+    if not hasattr(mmap, "MADV_DONTNEED"):
+        return
+    for col in columns:
+        obj, m = col, None
+        while obj is not None and m is None:      # a view's base chain ends at the map
+            m = obj if isinstance(obj, mmap.mmap) else getattr(obj, "_mmap", None)
+            obj = getattr(obj, "base", None)
+        if isinstance(m, mmap.mmap):
+            try:
+                m.madvise(mmap.MADV_DONTNEED)
+            except (OSError, ValueError):    # a closed or special map: nothing to hand back
+                pass
+
+
 def column_range(col) -> tuple[float, float]:
     """``(min, max)`` of a column, block by block (a memory-mapped column is never read whole)."""
     n = col.shape[0]
-    return (min(float(np.min(col[a:b])) for a, b in _blocks(0, n)),
-            max(float(np.max(col[a:b])) for a, b in _blocks(0, n)))
+    return (min(float(np.min(col[a:b])) for a, b in _blocks(0, n, of=(col,))),
+            max(float(np.max(col[a:b])) for a, b in _blocks(0, n, of=(col,))))
 
 
 def constant_value(col) -> float | None:

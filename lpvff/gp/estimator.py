@@ -993,11 +993,13 @@ class KernelEstimator:
 
     def predict_data(self) -> np.ndarray:
         """Fitted normalised w at the data points."""
-        out = np.zeros(self.N_)
         if self.H_ is None:
-            for i in range(0, self.N_, _CHUNK):
+            n = self.w_.size          # the attached samples' (of a fit from statistics: not N_)
+            out = np.zeros(n)
+            for i in range(0, n, _CHUNK):
                 out[i:i + _CHUNK] = self._features(slice(i, i + _CHUNK)) @ self.weight_mean_
             return out
+        out = np.zeros(self.N_)
         for b in self.blocks:
             if not b.function_space:
                 out += self.H_[:, b.columns] @ self.weight_mean_[b.columns]

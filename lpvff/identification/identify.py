@@ -156,13 +156,18 @@ class Processing:
     equations: int | None = None      # equations fitted when they are not the samples (instrumental variables)
     noise_model: str = "w"            # white equation error on w ("w") or on its n-th increment ("increments")
     samples: int | None = None        # samples of the record (before decimation and trimming)
+    batches: int | None = None        # batches of whole experiments the record was reduced in (batches.py)
+    pilot_experiments: int | None = None   # experiments of the pilot that started the batched fit
+    passes: int | None = None         # passes over the record of the batched fit
 
     def to_dict(self) -> dict:
         return {"name": self.method, "cutoff_hz": self.cutoff_hz, "decimation": int(self.decimation),
                 "fitted_samples": int(self.sample_index.size), "noise_std": float(self.noise_std),
                 **({"samples": int(self.samples)} if self.samples is not None else {}),
                 "experiments": int(self.experiments), "noise_model": self.noise_model,
-                **({"equations": int(self.equations)} if self.equations is not None else {})}
+                **({"equations": int(self.equations)} if self.equations is not None else {}),
+                **({"batches": {"batches": int(self.batches), "pilot_experiments": int(self.pilot_experiments),
+                                "passes": int(self.passes)}} if self.batches is not None else {})}
 
 
 @dataclass(frozen=True)
@@ -244,6 +249,9 @@ class Identification:
                  f"{'every sample' if p.decimation == 1 else f'every {p.decimation}-th sample'}, "
                  f"{p.sample_index.size} fitted{of}, {p.experiments} experiment(s)"
                  + (f", position noise {p.noise_std:.2g} m" if p.noise_std else ""),
+                 *([f"  in batches: {p.batches} batches of whole experiments, {p.passes} pass(es) over the record; "
+                    f"hyperparameters started from a pilot of {p.pilot_experiments} experiments, on whose rows the "
+                    "fit's check below is computed; the length scale plugged in"] if p.batches else []),
                  f"  solver {est.solver}; log marginal likelihood {est.log_marginal_likelihood_physical():.8g} nats",
                  "  hyperparameters:"]
         lines += [f"    {k:30s} {v:.6g}" for k, v in est.hyperparameters().items()]
@@ -427,8 +435,7 @@ def identify(t, u, y, rho, *, spec: ModelSpec | None = None, experiment=None, w=
     (needed to compare the evidence of the two noise models on the same samples).
     """
     opts = (options or IdentifyOptions()).with_(**settings)
-    method, cutoff, sigma, order = opts.method, opts.cutoff, opts.sigma, opts.order
-    decimate, spacing, edge = opts.decimate, opts.spacing, opts.edge
+    method, cutoff, sigma = opts.method, opts.cutoff, opts.sigma
     stick_fraction = STICK_FRACTION if opts.stick_fraction is None else float(opts.stick_fraction)
     if not 0 <= stick_fraction < 1:
         raise LpvffError(f"stick_fraction must lie in [0, 1), got {stick_fraction}")
@@ -474,54 +481,10 @@ def identify(t, u, y, rho, *, spec: ModelSpec | None = None, experiment=None, w=
     if not 0 < cutoff < 0.5 / Ts:
         raise DataError(f"cutoff {cutoff:g} Hz must lie between 0 and the Nyquist frequency {0.5 / Ts:g} Hz")
 
-    idx, W, REG, nuis, blocks = [], [], {c: [] for c in spec.columns}, [], []
-    positions, chains = [], []
+    prep = prepare_experiments(spec, t, y, w, parts, cutoff, opts, noise_model, stick_fraction)
+    idx, W, REG, nuis, blocks, positions, chains = (prep.idx, prep.W, prep.REG, prep.nuis, prep.blocks,
+                                                     prep.positions, prep.chains)
     increments = noise_model == "increments"
-    friction = any(t.regressor in FRICTION for t in spec.terms)
-    for k, s in enumerate(parts):
-        _advance(opts)
-        ts, ys, ws = t[s], y[s], w[s]
-        n_e = ts.size
-        o = rest_origin(ts, ys)
-        if method == "filtered_output":
-            positions.append(signals.lowpass(ts, ys, cutoff, order))
-            reg = model_regressors(spec, ts, ys, smooth=positions[-1], origin=o)
-            keep = np.arange(spec.integrations, n_e) if increments else np.arange(n_e)
-            wf = ws
-        else:
-            dev = signals.lowpass(ts, ys - o, cutoff, order)
-            positions.append(dev + o)
-            reg = model_regressors(spec, ts, dev + o, smooth=dev + o, origin=o)
-            reg = {c: (signals.lowpass(ts, v, cutoff, order) if spec.term(_term_of(spec, c)).order is None else v)
-                   for c, v in reg.items()}
-            wf = signals.lowpass(ts, ws, cutoff, order)
-            q = max(1, int(round(spacing * max(1, int(np.floor(1 / (2 * cutoff * Ts))))))) if decimate else 1
-            # drop the filter's edge transients, where filtering does not commute with the integral and
-            # the derivative of the regressors (a record that starts and ends at rest loses nothing)
-            trim = max(1, int(np.ceil(edge / (cutoff * Ts))), spec.integrations if increments else 1)
-            trim = min(trim, max(1, (n_e - 2 * MIN_FIT_SAMPLES) // 2))
-            q = min(q, max(1, (n_e - 2 * trim) // MIN_FIT_SAMPLES))
-            keep = np.arange(trim, n_e - trim)[::q]
-        if increments and friction and stick_fraction > 0:
-            keep = keep[_moving(ts, dev + ys[0] if method != "filtered_output" else signals.lowpass(ts, ys, cutoff, order),
-                                stick_fraction)[keep]]
-        idx.append(s.start + keep)
-        rows = slice(None) if increments else keep
-        if method == "filtered_output":
-            chains.append(lambda A, rows=rows: A[rows])
-        else:
-            chains.append(lambda A, ts=ts, rows=rows: signals.lowpass(ts, A, cutoff, order)[rows])
-        if increments:
-            # full-rate rows go to the estimator; the operator differences and then picks `keep`
-            W.append(wf)
-            for c in spec.columns:
-                REG[c].append(reg[c])
-            blocks.append((s.start, s.stop, keep, Ts))
-        else:
-            W.append(wf[keep])
-            for c in spec.columns:
-                REG[c].append(reg[c][keep])
-            nuis.append(k * np.ones(keep.size, dtype=int))
     idx = np.concatenate(idx)
     q_used = int(np.median(np.diff(idx))) if idx.size > 1 else 1
     proc = Processing(method, float(cutoff), q_used if method == "lowpass" else 1, sig, idx, len(parts),
@@ -621,6 +584,79 @@ class IncrementOperator:
     def log_jacobian(self) -> float:
         """``log |det|`` of the map from w to its increments on the fitted rows (every sample kept)."""
         return float(-self.n * sum(len(keep) * np.log(Ts) for _, _, keep, Ts in self.blocks))
+
+
+@dataclass
+class Prepared:
+    """What :func:`prepare_experiments` makes of the experiments: per experiment, the fitted rows
+    (``idx``, record indices), ``w`` and the regressors there (``W``, ``REG``), the nuisance label
+    of each row (``nuis``), the increments' blocks, the smoothed positions and the row maps."""
+
+    idx: list
+    W: list
+    REG: dict
+    nuis: list
+    blocks: list
+    positions: list
+    chains: list
+
+
+def prepare_experiments(spec: ModelSpec, t, y, w, parts, cutoff: float, opts: "IdentifyOptions",
+                        noise_model: str = "w", stick_fraction: float = STICK_FRACTION) -> Prepared:
+    """Filter, trim and decimate each experiment (``method`` ``"lowpass"`` or ``"filtered_output"``
+    of ``opts``): the one preprocessing of :func:`identify`, also run batch by batch by
+    :mod:`lpvff.identification.stream`."""
+    method, order, decimate, spacing, edge = opts.method, opts.order, opts.decimate, opts.spacing, opts.edge
+    Ts = signals.sample_time(t[parts[0]])
+    idx, W, REG, nuis, blocks = [], [], {c: [] for c in spec.columns}, [], []
+    positions, chains = [], []
+    increments = noise_model == "increments"
+    friction = any(t.regressor in FRICTION for t in spec.terms)
+    for k, s in enumerate(parts):
+        _advance(opts)
+        ts, ys, ws = t[s], y[s], w[s]
+        n_e = ts.size
+        o = rest_origin(ts, ys)
+        if method == "filtered_output":
+            positions.append(signals.lowpass(ts, ys, cutoff, order))
+            reg = model_regressors(spec, ts, ys, smooth=positions[-1], origin=o)
+            keep = np.arange(spec.integrations, n_e) if increments else np.arange(n_e)
+            wf = ws
+        else:
+            dev = signals.lowpass(ts, ys - o, cutoff, order)
+            positions.append(dev + o)
+            reg = model_regressors(spec, ts, dev + o, smooth=dev + o, origin=o)
+            reg = {c: (signals.lowpass(ts, v, cutoff, order) if spec.term(_term_of(spec, c)).order is None else v)
+                   for c, v in reg.items()}
+            wf = signals.lowpass(ts, ws, cutoff, order)
+            q = max(1, int(round(spacing * max(1, int(np.floor(1 / (2 * cutoff * Ts))))))) if decimate else 1
+            # drop the filter's edge transients, where filtering does not commute with the integral and
+            # the derivative of the regressors (a record that starts and ends at rest loses nothing)
+            trim = max(1, int(np.ceil(edge / (cutoff * Ts))), spec.integrations if increments else 1)
+            trim = min(trim, max(1, (n_e - 2 * MIN_FIT_SAMPLES) // 2))
+            q = min(q, max(1, (n_e - 2 * trim) // MIN_FIT_SAMPLES))
+            keep = np.arange(trim, n_e - trim)[::q]
+        if increments and friction and stick_fraction > 0:
+            keep = keep[_moving(ts, dev + ys[0] if method != "filtered_output" else signals.lowpass(ts, ys, cutoff, order),
+                                stick_fraction)[keep]]
+        idx.append(s.start + keep)
+        rows = slice(None) if increments else keep
+        if method == "filtered_output":
+            chains.append(lambda A, rows=rows: A[rows])
+        else:
+            chains.append(lambda A, ts=ts, rows=rows: signals.lowpass(ts, A, cutoff, order)[rows])
+        if increments:
+            # full-rate rows go to the estimator; the operator differences and then picks `keep`
+            W.append(wf)
+            for c in spec.columns:
+                REG[c].append(reg[c])
+            blocks.append((s.start, s.stop, keep, Ts))
+        else:
+            W.append(wf[keep])
+            for c in spec.columns:
+                REG[c].append(reg[c][keep])
+            nuis.append(k * np.ones(keep.size, dtype=int))
+    return Prepared(idx, W, REG, nuis, blocks, positions, chains)
 
 
 def _sources(spec, t, rho, parts, positions, chains) -> dict:
@@ -927,11 +963,3 @@ def to_json(ident: Identification, n: int | None = None) -> dict:
 def progress_steps(n_experiments: int) -> int:
     """How many times :func:`identify` calls its ``progress`` on a record of ``n_experiments``."""
     return int(n_experiments) + 1
-
-
-def identify_record(record, spec: ModelSpec | None = None, solver: str = "scalable", method: str = "lowpass",
-                    noise_model: str | None = None, progress=None):
-    """The ``identify`` command's computation on a :class:`~lpvff.data.io.Record`: ``(Identification, JSON dict)``."""
-    ident = identify(record.t, record.u, record.y, record.rho, spec=spec, experiment=record.experiment,
-                     solver=solver, method=method, noise_model=noise_model, progress=progress)
-    return ident, to_json(ident, n=record.n)
