@@ -6,6 +6,8 @@ of .npy columns and read back memory-mapped. The batch sizes are scaled down (a 
 50,000 rows goes in batches of about 30,000 rows, with a pilot of about 30,000 rows) so that the
 batched path runs on a record a test can simulate.
 """
+import os
+
 import numpy as np
 import pytest
 
@@ -154,3 +156,23 @@ def test_the_command_identifies_a_long_record_in_batches(folder, monkeypatch, tm
     direct, _, _ = batches.identify_in_batches(load_record(folder[0]),
                                                batches.batch_plan(load_record(folder[0]), **SIZES))
     assert res["theta"]["acceleration"][0] == pytest.approx(direct.theta_acceleration, rel=1e-12)
+
+
+def test_batches_on_a_dask_cluster_equal_the_in_process_ones(record, batched):
+    """identify --workers 2 on a record identified in batches: the batches reduce on a LocalCluster of
+    two processes (each batch read here and sent), and the result is the in-process one, bit for bit."""
+    try:
+        import distributed  # noqa: F401
+    except ImportError:
+        if not os.environ.get("CI"):     # CI installs it: there the test must run
+            pytest.skip("dask.distributed is not installed (pip install dask distributed)")
+        raise
+    from lpvff.gp.distributed import reduction_on
+
+    plan, (one, res1, _) = batched
+    with reduction_on(workers=2) as client:
+        two, res2, _ = batches.identify_in_batches(record, plan, client=client)
+    assert res1["hyperparameters"] == res2["hyperparameters"]
+    g = one.grid()
+    for c in ("velocity", "acceleration", "snap"):
+        np.testing.assert_array_equal(one.theta(c, g), two.theta(c, g))

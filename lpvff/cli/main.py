@@ -288,13 +288,10 @@ def cmd_identify(args) -> int:
         with progress.stage(f"screening {args.data} for faults"):
             record, faults = screen(record, purpose="identify")
     cluster = contextlib.nullcontext()
-    if plan is None and (args.workers is not None or args.scheduler is not None):
+    if args.workers is not None or args.scheduler is not None:
         from lpvff.gp.distributed import reduction_on
 
         cluster = reduction_on(args.workers, args.scheduler)
-    elif plan is not None and args.scheduler is not None:
-        _warn("lpvff identify", f"{args.data} is identified in batches on this machine's processes (each reads "
-              "its rows from the file); --scheduler is used for records that are identified in memory")
     if plan is None:
         with cluster, progress.stage(f"identifying ({record.n} samples, {len(spec.columns)} parameters)",
                                      total=record_steps(record, None)) as step:
@@ -302,9 +299,10 @@ def cmd_identify(args) -> int:
                                             noise_model=args.noise_model, progress=step)
     else:
         # too long to hold: each batch of whole experiments is screened as it is read
-        with progress.stage(f"identifying ({record.n} samples in {len(plan.batches)} batches, each screened "
-                            f"as it is read; {len(spec.columns)} parameters)", total=plan.steps) as step:
-            ident, result, faults = identify_in_batches(record, plan, processes=args.workers, progress=step)
+        with cluster as client, progress.stage(
+                f"identifying ({record.n} samples in {len(plan.batches)} batches, each screened as it is "
+                f"read; {len(spec.columns)} parameters)", total=plan.steps) as step:
+            ident, result, faults = identify_in_batches(record, plan, client=client, progress=step)
     progress.done()
     result = {**result, "faults": faults.as_dict()}
     _check_sign(args.data, spec, result)

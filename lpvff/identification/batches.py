@@ -43,9 +43,9 @@ from lpvff.model.spec import ModelSpec, nfold_integral, regressors as model_regr
 from lpvff.identification.identify import (MAX_NUISANCE, Identification, IdentifyOptions, Processing,
                                            identify, prepare_experiments, progress_steps, to_json)
 
-STREAM_SAMPLES = 20_000_000
-"""Records longer than this, of more than :data:`MAX_NUISANCE` experiments, are identified in batches
-(at 20e6 samples the in-memory path holds about 4 GB)."""
+STREAM_SAMPLES = 5_000_000
+"""Records longer than this, of more than :data:`MAX_NUISANCE` experiments, are identified in batches:
+the in-memory path holds about 220 bytes a sample (22.4 GB measured on 1e8 samples), over 1 GB here."""
 
 PILOT_SAMPLES = 1_000_000
 """Rows of the pilot: enough to fix the processing and start the hyperparameters near their optimum
@@ -170,16 +170,22 @@ def _prepared_rows(rec: Record, spec: ModelSpec, processing: Processing, opts: I
     return idx, rec.rho[idx], np.concatenate(prep.W), {c: np.concatenate(v) for c, v in prep.REG.items()}
 
 
-def _reduce(task) -> _Reduced:
-    """Read, screen, prepare and reduce one batch (``task``: rows, spec, processing, options, bases)."""
-    (a, b), spec, processing, opts, bases = task
+def _reduce_rows(rec: Record, start: int, spec, processing, opts, bases) -> _Reduced:
+    """Screen, prepare and reduce one batch ``rec`` (rows ``start:`` of the record): here, in a forked
+    process, or on a dask worker."""
     with limited_blas():
-        rec, faults = screen(_read(_RECORD, [(a, b)]), purpose="identify")
+        rec, faults = screen(rec, purpose="identify")
         idx, rho, w, reg = _prepared_rows(rec, spec, processing, opts)
         stats = WeightStatistics.from_samples(rho, reg, w, bases)
     rho_all = rec.rho.reshape(rec.n, -1)
-    return _Reduced(stats, faults.findings, a + idx, rho_all.min(axis=0), rho_all.max(axis=0),
+    return _Reduced(stats, faults.findings, start + idx, rho_all.min(axis=0), rho_all.max(axis=0),
                     rec.n_experiments)
+
+
+def _reduce(task) -> _Reduced:
+    """One batch in a forked process: its rows read from the record it inherited."""
+    (a, b), *rest = task
+    return _reduce_rows(_read(_RECORD, [(a, b)]), a, *rest)
 
 
 def _merge_tree(parts: list) -> WeightStatistics:
@@ -199,25 +205,41 @@ def _processes(requested: int | None, batches: int) -> int:
     return max(1, min(cores, MAX_PROCESSES, batches))
 
 
-def _stream(record: Record, plan: BatchPlan, processing: Processing, bases: dict, processes: int, progress):
-    """Every batch reduced with ``bases`` (in order), on ``processes`` forked processes or in this one."""
+def _stream(record: Record, plan: BatchPlan, processing: Processing, bases: dict, processes: int, progress,
+            client=None):
+    """Every batch reduced with ``bases``, in record order: on ``processes`` forked processes (or in this
+    one), or on the workers of the dask ``client`` (this process reads each batch and sends it; at most
+    two batches per worker are in flight)."""
     global _RECORD
-    tasks = [((a, b), plan.spec, processing, plan.options, bases) for a, b in plan.batches]
+    rest = (plan.spec, processing, plan.options, bases)
+
+    def done(r):
+        out.append(r)
+        if progress is not None:
+            progress()
+
+    out: list = []
+    if client is not None:
+        window = 2 * max(1, len(client.scheduler_info().get("workers", {})))
+        pending: list = []
+        for a, b in plan.batches:
+            rows = client.scatter(_read(record, [(a, b)]))      # sent once, not inside the task graph
+            pending.append(client.submit(_reduce_rows, rows, a, *rest, pure=False))
+            if len(pending) >= window:
+                done(pending.pop(0).result())
+        for f in pending:
+            done(f.result())
+        return out
+    tasks = [((a, b), *rest) for a, b in plan.batches]
     _RECORD = record
     try:
         if processes > 1 and "fork" in multiprocessing.get_all_start_methods():
             with multiprocessing.get_context("fork").Pool(processes) as pool:
-                out = []
                 for r in pool.imap(_reduce, tasks):
-                    out.append(r)
-                    if progress is not None:
-                        progress()
+                    done(r)
         else:
-            out = []
             for task in tasks:
-                out.append(_reduce(task))
-                if progress is not None:
-                    progress()
+                done(_reduce(task))
     finally:
         _RECORD = None
     return out
@@ -241,11 +263,13 @@ def _merged_findings(found: list) -> tuple:
     return tuple(out)
 
 
-def identify_in_batches(record: Record, plan: BatchPlan, processes: int | None = None, progress=None):
+def identify_in_batches(record: Record, plan: BatchPlan, processes: int | None = None, client=None,
+                        progress=None):
     """Identify ``record`` by ``plan`` (:func:`batch_plan`): ``(Identification, JSON dict, FaultReport)``.
 
     ``processes`` (default: one per core, at most :data:`MAX_PROCESSES`) prepare and reduce the
-    batches; the result does not depend on their number."""
+    batches, or the workers of a ``dask.distributed`` ``client`` (``identify --workers`` and
+    ``--scheduler``); the result does not depend on which, or on how many."""
     spec, opts = plan.spec, plan.options
     pilot_rec, _ = screen(_read(record, list(plan.pilot)), purpose="identify")
     pilot = identify(pilot_rec.t, pilot_rec.u, pilot_rec.y, pilot_rec.rho, spec=spec,
@@ -257,7 +281,7 @@ def identify_in_batches(record: Record, plan: BatchPlan, processes: int | None =
     bases = {b.name: b.basis for b in p_est.blocks}
     n_proc = _processes(processes, len(plan.batches))
     for attempt in range(BASIS_PASSES):
-        reduced = _stream(record, plan, processing, bases, n_proc, progress if attempt == 0 else None)
+        reduced = _stream(record, plan, processing, bases, n_proc, progress if attempt == 0 else None, client)
         stats = _merge_tree([r.stats for r in reduced])
         est = KernelEstimator(kernels, noise_variance=noise, noise_variance_bounds=p_est.noise_variance_bounds,
                               solver="scalable", optimize=opts.optimize, n_restarts=0,
