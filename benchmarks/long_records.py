@@ -125,6 +125,39 @@ def snap_record(n: int = 1_000_000, realisations: int = 24, seed: int = 0, dwell
                     f"a realisation is reused up to {reuse:.1f} times"}
 
 
+def continuous_snap_record(n: int = 1_000_000, seed: int = 0, dwell: float = 0.2,
+                           bounds=(1.0, 4.0, 80.0, 2000.0)) -> dict:
+    """The snap-feedforward record simulated in one piece: the same random walk over the waypoints,
+    one trajectory through all of them, one closed-loop simulation (no junctions; slow: one RK4
+    loop over every sample)."""
+    from lpvff.model.paper import true_feedforwards
+    from lpvff.systems.plant import TwoMassSpringDamper
+    from lpvff.systems.trajectory import Bounds, multi_move
+
+    rng = np.random.default_rng(seed)
+    ff = true_feedforwards(TwoMassSpringDamper())["dynamic_lpv"]
+    bounds = Bounds(*bounds)
+    one = {}            # samples of each move with its rest
+    pos, total, points = WAYPOINTS[0], 0, [WAYPOINTS[0]]
+    while total < 1.3 * n:          # the moves share their rests: 1.3 n of separate moves cover n
+        nxt = WAYPOINTS[int(rng.integers(len(WAYPOINTS)))]
+        if nxt == pos:
+            continue
+        if (pos, nxt) not in one:
+            one[pos, nxt] = int(round(multi_move((pos, nxt), bounds, Ts=TS, dwell=dwell).duration / TS))
+        total += one[pos, nxt]
+        points.append(nxt)
+        pos = nxt
+    t0 = time.perf_counter()
+    tr = multi_move(points, bounds, Ts=TS, dwell=dwell)
+    m = int(round(tr.duration / TS)) + 1
+    d = _sim(tr, ff, SIGMA * rng.standard_normal(m))
+    sim_time = time.perf_counter() - t0
+    nsw = len(tr.breaks)
+    return {"t": TS * np.arange(n), "r": d.r[:n], "rho": d.r[:n].copy(), "u": d.u[:n], "y": d.y[:n],
+            "info": f"{len(points) - 1} moves, about {nsw} breaks, simulated in one piece in {sim_time:.0f} s"}
+
+
 def experiment_set(k: int = 333, seed: int = 7) -> dict:
     """``k`` closed-loop experiments of 3000 samples, independent noise, with an experiment column."""
     from lpvff.systems.trajectory import Bounds, multi_move
@@ -203,6 +236,8 @@ def main(argv=None) -> None:
     ap.add_argument("--n", type=float, default=1e6)
     ap.add_argument("--k", type=int, default=None)
     ap.add_argument("--realisations", type=int, default=24)
+    ap.add_argument("--continuous", action="store_true",
+                    help="snap: simulate the whole record in one piece (no junctions; slow)")
     ap.add_argument("--midpoint", action="store_true",
                     help="snap: record the mean of the two limits of u at each switch (see the docstring)")
     ap.add_argument("--env", action="append", default=[],
@@ -211,7 +246,8 @@ def main(argv=None) -> None:
     from lpvff.data.io import save_record
 
     if a.what == "snap":
-        cols = snap_record(int(a.n), a.realisations, midpoint=a.midpoint)
+        cols = (continuous_snap_record(int(a.n)) if a.continuous else
+                snap_record(int(a.n), a.realisations, midpoint=a.midpoint))
         info = cols.pop("info")
         save_record(a.path, cols)
         print(f"wrote {a.path}: {cols['t'].size} samples; {info}")

@@ -62,6 +62,9 @@ GRID_POINTS = 101
 """Points of the rho grid of the JSON, the summary and fit_quality (one scheduling variable; the
 contract asks for at least 50); GRID_POINTS_ND per dimension of a tensor grid."""
 GRID_POINTS_ND = 21
+SUMMARY_POINTS = 10_000
+"""Fitted samples (at most; evenly spaced in the record) over which the summary gives a function's
+range: on 1e6 fitted samples the range was most of the summary's time (2 s)."""
 LENGTH_SCALE_RANGE = (50, 20)
 """Bounds of an SE length scale: from the data's rho span over the first to the span times the second."""
 NOISE_VARIANCE = {True: (1e-4, (1e-20, 10.0)), False: (1e-6, (1e-12, 10.0))}
@@ -236,9 +239,10 @@ class Identification:
     def summary(self) -> str:
         """The identification as text, as a statsmodels result prints itself: the spec and the
         processing, the evidence, every tuned hyperparameter, and each parameter: a constant with its
-        posterior standard deviation, a function with its range over the fitted samples (over the
-        position's range for a term over ``y``); then the fit's check of itself (:func:`fit_quality`)
-        and where the record hardly excites a term (:func:`weakly_excited`)."""
+        posterior standard deviation, a function with its range over the fitted samples (at most
+        :data:`SUMMARY_POINTS` of them; over the position's range for a term over ``y``); then the
+        fit's check of itself (:func:`fit_quality`) and where the record hardly excites a term
+        (:func:`weakly_excited`)."""
         est, p = self.estimator, self.processing
         noise = "the increments of w (the force)" if p.noise_model == "increments" else "w"
         filt = f", low-pass at {p.cutoff_hz:.4g} Hz" if p.cutoff_hz else ""
@@ -260,7 +264,9 @@ class Identification:
             if term.over == "y" and self.position_range is not None:
                 points = np.linspace(*self.position_range, GRID_POINTS)
             else:
-                points = self.rho
+                n = self.rho.shape[0]
+                points = self.rho if n <= SUMMARY_POINTS else \
+                    self.rho[np.linspace(0, n - 1, SUMMARY_POINTS).round().astype(int)]
             role = " (nuisance: fitted, not in the feedforward)" if term.nuisance else ""
             for c in term.columns:
                 if term.kernel == "constant":      # one value: evaluated once, with its band
