@@ -8,6 +8,12 @@ accurate for a smooth force (the trapezoid's error telescopes to
     w'(t) = trapz_0^t u  - Ts^2/12 (u'(t) - u'(0))
     w(t)  = trapz_0^t w' - Ts^2/12 (u(t) - u(0)),        w(0) = w'(0) = 0.
 
+A measured force that steps at a sample (a snap feedforward at each snap switch, a pulse: a
+drive holds each value until the next sample, a simulator records the right limit) is integrated
+over the interval before each step with the force's left limit there instead of the trapezoid's
+mean of the two values (:func:`held_steps`): the trapezoid would add ``Ts/2`` times the step to
+the momentum at every step, and ``w`` would drift by that for the rest of the record.
+
 Derivatives of the output use central differences, optionally after a zero-phase
 Butterworth low-pass (paper Remark 7: under noise the output has to be smoothed
 before it is differentiated).
@@ -27,20 +33,83 @@ def sample_time(t) -> float:
     return float((t[-1] - t[0]) / (t.size - 1))
 
 
-def double_integral(t, u) -> np.ndarray:
+STEP_SPIKE = 8.0
+"""A step of a sampled force changes its first difference at one sample by at least this many times the
+change two and three samples away (a smooth force's first differences change slowly, a kink's for good)."""
+
+STEP_FLOOR = 1e-3
+"""... and by more than this fraction of the force's range (noise is not a step)."""
+
+
+def held_steps(u) -> np.ndarray:
+    """Rows ``k`` at which the sampled force ``u`` (one signal) steps: between samples ``k - 1`` and
+    ``k`` it jumps by far more than its neighbouring first differences change.
+
+    With ``d`` the first differences and ``s_k = d_{k-1} - (d_{k-2} + d_k) / 2`` (the jump less the
+    local slope), a step at ``k`` is ``|s_k|`` above :data:`STEP_SPIKE` times ``|s|`` two and three
+    samples away and above :data:`STEP_FLOOR` of the range, with ``s_{k-1}`` and ``s_{k+1}`` of the
+    other sign (a step's signature; a spike or a kink has another). Two steps within three samples of
+    each other are not told apart and are left to the trapezoid."""
+    u = np.asarray(u, dtype=float)
+    n = u.size
+    if u.ndim != 1 or n < 8:
+        return np.zeros(0, dtype=int)
+    d = np.diff(u)
+    s = np.zeros(n)
+    s[2:-1] = d[1:-1] - 0.5 * (d[:-2] + d[2:])
+    a = np.abs(s)
+    near = np.zeros(n)
+    for off in (2, 3):
+        np.maximum(near[off:], a[:-off], out=near[off:])
+        np.maximum(near[:-off], a[off:], out=near[:-off])
+    sign = np.zeros(n, dtype=bool)
+    sign[1:-1] = (s[:-2] * s[1:-1] < 0) & (s[2:] * s[1:-1] < 0)
+    hit = sign & (a > STEP_SPIKE * near) & (a > STEP_FLOOR * float(np.ptp(u)))
+    hit[:3] = hit[-2:] = False
+    return np.flatnonzero(hit)
+
+
+def _held_correction(u, steps, Ts) -> np.ndarray | None:
+    """Running correction of the trapezoid of ``u`` for the held steps at rows ``steps``: over the
+    interval before row ``k`` the force is its left limit ``2 u_{k-1} - u_{k-2}`` (extrapolated from
+    the left), not ``u_k``."""
+    if steps is None or len(steps) == 0:
+        return None
+    k = np.asarray(steps, dtype=int)
+    delta = np.zeros(u.shape[0])
+    delta[k] = Ts * (2 * u[k - 1] - u[k - 2] - u[k]) / 2
+    return np.cumsum(delta)
+
+
+def _gradient(u, steps, Ts) -> np.ndarray:
+    """``du/dt`` for the Euler-Maclaurin terms: central differences, one-sided on either side of a held step
+    (a difference across the step is no derivative of either side)."""
+    du = np.gradient(u, Ts, edge_order=2, axis=0)
+    if steps is not None and len(steps):
+        k = np.asarray(steps, dtype=int)
+        du[k - 1] = (3 * u[k - 1] - 4 * u[k - 2] + u[k - 3]) / (2 * Ts)
+        du[k] = (-3 * u[k] + 4 * u[k + 1] - u[k + 2]) / (2 * Ts)
+    return du
+
+
+def double_integral(t, u, steps=None) -> np.ndarray:
     """``w(t_k) = int_0^t_k int_0^s u`` with ``w(t_0) = w'(t_0) = 0`` (fourth order for smooth u).
 
     ``u`` is one signal or a matrix of signals in its columns (time along axis 0), as every
-    operation of this module: each column is integrated as it would be alone."""
+    operation of this module: each column is integrated as it would be alone. ``steps`` (one
+    signal): rows at which ``u`` steps (:func:`held_steps`), integrated with the left limit before them."""
     u = np.asarray(u, dtype=float)
     Ts = sample_time(t)
     c = Ts**2 / 12
     # in place, in the order of  wd = integral(u) - c (du - du[0]),  w = integral(wd) - c (u - u[0])
-    du = np.gradient(u, Ts, edge_order=2, axis=0)
+    du = _gradient(u, steps, Ts)
     du -= du[0]
     du *= c
     wd = integral(t, u)
     wd -= du
+    held = _held_correction(u, steps, Ts)
+    if held is not None:
+        wd += held
     w = integral(t, wd)
     del wd
     np.subtract(u, u[0], out=du)
@@ -49,12 +118,15 @@ def double_integral(t, u) -> np.ndarray:
     return w
 
 
-def single_integral(t, u) -> np.ndarray:
-    """``int_0^t_k u`` with the Euler-Maclaurin end correction (fourth order for smooth u): ``w`` for n = 1."""
+def single_integral(t, u, steps=None) -> np.ndarray:
+    """``int_0^t_k u`` with the Euler-Maclaurin end correction (fourth order for smooth u): ``w`` for n = 1
+    (``steps`` as in :func:`double_integral`)."""
     u = np.asarray(u, dtype=float)
     Ts = sample_time(t)
-    du = np.gradient(u, Ts, edge_order=2, axis=0)
-    return integral(t, u) - Ts**2 / 12 * (du - du[0])
+    du = _gradient(u, steps, Ts)
+    out = integral(t, u) - Ts**2 / 12 * (du - du[0])
+    held = _held_correction(u, steps, Ts)
+    return out if held is None else out + held
 
 
 def integral(t, y) -> np.ndarray:

@@ -16,7 +16,7 @@ from lpvff.data.io import Record, experiment_slices, load_record, save_record
 from lpvff.gp.estimator import WeightStatistics
 from lpvff.identification import batches
 from lpvff.identification.identify import IdentifyOptions, identify, prepare_experiments
-from lpvff.model.spec import ModelSpec, nfold_integral
+from lpvff.model.spec import ModelSpec, force_integral
 from lpvff.studies.benchmark import BenchmarkSettings
 from lpvff.systems.simulation import simulate
 from lpvff.systems.trajectory import Bounds, multi_move
@@ -81,7 +81,7 @@ def test_batches_reduce_to_the_statistics_of_the_whole_record(record, batched):
                              u=np.array(record.u), y=np.array(record.y), experiment=np.array(record.experiment)))
     spec = ModelSpec.paper()
     parts = experiment_slices(whole.n, whole.experiment)
-    w = np.concatenate([nfold_integral(whole.t[s], whole.u[s], 2) for s in parts])
+    w = np.concatenate([force_integral(whole.t[s], whole.u[s], 2) for s in parts])
     prep = prepare_experiments(spec, whole.t, whole.y, w, parts, ident.processing.cutoff_hz, IdentifyOptions())
     idx = np.concatenate(prep.idx)
     one = WeightStatistics.from_samples(whole.rho[idx], {c: np.concatenate(v) for c, v in prep.REG.items()},

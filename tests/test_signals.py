@@ -95,3 +95,72 @@ def test_smoothed_speed_of_a_ramp_is_its_slope_and_causal_lowpass_is_the_first_o
     np.testing.assert_allclose(signals.causal_lowpass(t, x, 5.0), expected, atol=1e-12)
     D = signals.derivative(t, np.column_stack([t**2, t**3]), 1)
     np.testing.assert_allclose(D[5:-5], np.column_stack([2 * t, 3 * t**2])[5:-5], atol=1e-6)
+
+
+# ------------------------------------------------------------------ held steps of a force
+def _stepping_force(n=4001, Ts=1e-3):
+    """sin(2 pi t) plus steps of +-0.3 at grid instants, the right limit recorded at each (what a
+    drive's hold or a simulator's sampling of a switching force gives), and its exact double integral."""
+    t = Ts * np.arange(n)
+    at = np.array([400, 1150, 1900, 2600, 3350])
+    size = np.array([0.3, -0.3, 0.3, -0.3, 0.3])
+    u = np.sin(2 * np.pi * t)
+    exact = t / (2 * np.pi) - np.sin(2 * np.pi * t) / (2 * np.pi) ** 2
+    for k, a in zip(at, size):
+        u[k:] += a
+        exact[k:] += a * (t[k:] - t[k]) ** 2 / 2
+    return t, u, exact, at
+
+
+def _stepping_force_integral(t, at):
+    v = (1 - np.cos(2 * np.pi * t)) / (2 * np.pi)
+    for k, a in zip(at, [0.3, -0.3, 0.3, -0.3, 0.3]):
+        v[k:] += a * (t[k:] - t[k])
+    return v
+
+
+def test_held_steps_are_found_and_integrated_with_their_left_limit():
+    t, u, exact, at = _stepping_force()
+    found = signals.held_steps(u)
+    np.testing.assert_array_equal(found, at)
+    trap = np.max(np.abs(signals.double_integral(t, u) - exact))
+    held = np.max(np.abs(signals.double_integral(t, u, found) - exact))
+    # the trapezoid adds Ts/2 of each step to the momentum: a ramp in w; the left limit removes it
+    assert trap > 1e-4
+    assert held < 1e-3 * trap
+    v = _stepping_force_integral(t, at)
+    one = np.max(np.abs(signals.single_integral(t, u, found) - v))
+    assert one < 1e-3 * np.max(np.abs(signals.single_integral(t, u) - v))
+
+
+def test_a_smooth_noisy_force_a_kink_and_a_spike_are_not_held_steps():
+    t = 1e-3 * np.arange(5000)
+    rng = np.random.default_rng(3)
+    noisy = np.sin(2 * np.pi * t) + 1e-3 * rng.standard_normal(t.size)
+    assert signals.held_steps(noisy).size <= 2          # noise at 1e-3 of the range: (almost) never
+    kink = np.abs(t - 2.5005)
+    assert signals.held_steps(kink).size == 0
+    spike = np.sin(2 * np.pi * t)
+    spike[2000] += 0.5
+    assert signals.held_steps(spike).size == 0
+    # no steps: the integral is the trapezoid's, bit for bit
+    np.testing.assert_array_equal(signals.double_integral(t, noisy, signals.held_steps(kink)),
+                                  signals.double_integral(t, noisy))
+
+
+def test_a_held_pulse_integrates_as_the_drive_applies_it():
+    """A zero-order-hold pulse (the value at each sample applied until the next): the held-step rule
+    integrates it as held, to the Euler-Maclaurin term's Ts^2 |step| / 12 at each edge."""
+    Ts = 1e-3
+    t = Ts * np.arange(3000)
+    u = np.zeros(t.size)
+    u[1000:1800] = 2.0
+    exact = np.zeros(t.size)
+    inside = (t >= t[1000])
+    exact[inside] = 2.0 * (t[inside] - t[1000]) ** 2 / 2
+    after = t >= t[1800]
+    exact[after] -= 2.0 * (t[after] - t[1800]) ** 2 / 2
+    found = signals.held_steps(u)
+    np.testing.assert_array_equal(found, [1000, 1800])
+    assert np.max(np.abs(signals.double_integral(t, u, found) - exact)) < 2 * Ts**2 * 2.0 / 12 * 2
+    assert np.max(np.abs(signals.double_integral(t, u) - exact)) > 100 * Ts**2

@@ -39,7 +39,7 @@ from lpvff.data.io import Record, experiment_slices, release
 from lpvff.gp.estimator import KernelEstimator, WeightStatistics, basis_for
 from lpvff.gp.kernels import ConstantKernel
 from lpvff.gp.threads import limited_blas
-from lpvff.model.spec import ModelSpec, nfold_integral, regressors as model_regressors
+from lpvff.model.spec import ModelSpec, force_integral, regressors as model_regressors
 from lpvff.identification.identify import (MAX_NUISANCE, Identification, IdentifyOptions, Processing,
                                            identify, prepare_experiments, progress_steps, to_json)
 
@@ -158,7 +158,7 @@ def _prepared_rows(rec: Record, spec: ModelSpec, processing: Processing, opts: I
     (batch indices), rho, w and the regressors there."""
     parts = experiment_slices(rec.n, rec.experiment)
     t, y = rec.t, rec.y
-    w = np.concatenate([nfold_integral(t[s], rec.u[s], spec.integrations) for s in parts])
+    w = np.concatenate([force_integral(t[s], rec.u[s], spec.integrations) for s in parts])
     if processing.method == "raw":
         regs = [model_regressors(spec, t[s], y[s], smooth=signals.lowpass(t[s], y[s], processing.cutoff_hz))
                 for s in parts]

@@ -43,8 +43,8 @@ from lpvff.gp.basis import HilbertBasis
 from lpvff.gp.estimator import KernelEstimator, LengthScaleMixture, SourceRegressor, integrate_length_scale
 from lpvff.model.paper import section52
 from lpvff.gp.kernels import ConstantKernel, SquaredExponential, SumKernel, TrigKernel
-from lpvff.model.spec import (FRICTION, NOISE_MODELS, FeedforwardModel, ModelSpec, force_sources, nfold_integral,
-                    regressors as model_regressors)
+from lpvff.model.spec import (FRICTION, NOISE_MODELS, FeedforwardModel, ModelSpec, force_integral, force_sources,
+                              nfold_integral, regressors as model_regressors)
 from lpvff.gp.threads import limits_blas
 
 METHODS = ("lowpass", "raw", "filtered_output")
@@ -458,7 +458,7 @@ def identify(t, u, y, rho, *, spec: ModelSpec | None = None, experiment=None, w=
             raise DataError(f"experiment at rows {s.start}-{s.stop - 1} has {s.stop - s.start} samples; "
                             f"at least {MIN_EXPERIMENT_SAMPLES} needed")
     if w is None:
-        w = np.concatenate([nfold_integral(t[s], u[s], spec.integrations) for s in parts])
+        w = np.concatenate([force_integral(t[s], u[s], spec.integrations) for s in parts])
     else:
         w = np.asarray(w, dtype=float)
     poly = [t.name for t in spec.terms if t.kernel == "polynomial"]

@@ -36,7 +36,7 @@ from lpvff.gp.estimator import KernelEstimator, integrate_length_scale
 from lpvff.identification.identify import (LENGTH_SCALE_GRID, NUISANCE, Identification, Processing, default_kernels,
                                            nuisance_kernel, paper_regressors)
 from lpvff.gp.threads import limits_blas
-from lpvff.model.spec import ModelSpec
+from lpvff.model.spec import ModelSpec, force_integral
 
 MIN_IV_SAMPLES = 50
 """Fewest samples of a record for instrumental variables (a shorter one is refused as too short)."""
@@ -97,7 +97,7 @@ def identify_iv(t, u, y, rho, r, *, n_filters: int = 3, filter_hz: float = 3.0, 
     if constant_value(r) is not None:
         raise DataError("the reference r does not move: it cannot serve as an instrument")
     Ts = signals.sample_time(t)
-    w = signals.double_integral(t, u)
+    w = force_integral(t, u, 2)
     reg = paper_regressors(t, y)
     reg[NUISANCE] = np.ones(t.size)
     spec = ModelSpec.paper()

@@ -422,13 +422,21 @@ def force_columns(term: Term, x, v, t=None) -> list[np.ndarray]:
     raise LpvffError(f"{reg!r} is not a forcing regressor")
 
 
-def nfold_integral(t, f, n: int) -> np.ndarray:
-    """``n``-fold integral of ``f`` from zero (n = 1 or 2), the integrator that makes ``w`` from ``u``."""
+def nfold_integral(t, f, n: int, steps=None) -> np.ndarray:
+    """``n``-fold integral of ``f`` from zero (n = 1 or 2); ``steps`` as in :func:`lpvff.signals.double_integral`."""
     if n == 2:
-        return signals.double_integral(t, f)
+        return signals.double_integral(t, f, steps)
     if n == 1:
-        return signals.single_integral(t, f)
+        return signals.single_integral(t, f, steps)
     raise LpvffError(f"integrations must be 1 or 2, got {n}")
+
+
+def force_integral(t, u, n: int) -> np.ndarray:
+    """``w``: the ``n``-fold integral of a measured force ``u`` (one experiment), each step of it
+    (:func:`lpvff.signals.held_steps`) held until the sample at which it is recorded. A regressor
+    computed from the position (a friction column's sign) switches somewhere inside an interval and is
+    integrated by :func:`nfold_integral` alone."""
+    return nfold_integral(t, u, n, signals.held_steps(u))
 
 
 def regressors(spec: ModelSpec, t, x, *, smooth: np.ndarray | None = None, origin: float | None = None) -> dict:
