@@ -75,22 +75,24 @@ class HilbertBasis:
         om = self.frequencies
         a = (x - self.center + self.half_width) * om[0]
         s1, c1 = np.sin(a), np.cos(a)
-        S = np.empty((self.M, x.size))
-        C = np.empty((self.M, x.size))
-        S[0], C[0] = s1, c1
-        tmp = np.empty(x.size)
-        for j in range(1, self.M):
-            np.multiply(S[j - 1], c1, out=S[j])
-            np.multiply(C[j - 1], s1, out=tmp)
-            S[j] += tmp
-            np.multiply(C[j - 1], c1, out=C[j])
-            np.multiply(S[j - 1], s1, out=tmp)
-            C[j] -= tmp
         d = derivative % 4
-        base = (S, C, S, C)[d]
+        sine = d in (0, 2)                      # the derivatives cycle sin, cos, -sin, -cos
         sign = (1.0, 1.0, -1.0, -1.0)[d]
         scale = sign / np.sqrt(self.half_width) * om**derivative
-        out = base.T * scale[None, :]
+        # column by column into the (x.size, M) result: only the current (sin, cos) pair is kept
+        out = np.empty((x.size, self.M), order="F")
+        s, c = s1.copy(), c1.copy()
+        s_next, c_next, tmp = np.empty(x.size), np.empty(x.size), np.empty(x.size)
+        np.multiply(s if sine else c, scale[0], out=out[:, 0])
+        for j in range(1, self.M):
+            np.multiply(s, c1, out=s_next)
+            np.multiply(c, s1, out=tmp)
+            s_next += tmp
+            np.multiply(c, c1, out=c_next)
+            np.multiply(s, s1, out=tmp)
+            c_next -= tmp
+            s, s_next, c, c_next = s_next, s, c_next, c
+            np.multiply(s if sine else c, scale[j], out=out[:, j])
         outside = np.abs(x - self.center) > self.half_width
         if outside.any():
             out[outside] = 0.0
