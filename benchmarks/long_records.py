@@ -5,6 +5,7 @@
     python benchmarks/long_records.py folder OUT [--k 33333]          # k experiments as .npy columns
     python benchmarks/long_records.py time DATA [--env OPENBLAS_NUM_THREADS=1] [-- identify flags]
     python benchmarks/long_records.py theta DATA.json                 # theta_snap error of a model file
+    python benchmarks/long_records.py report OUT.json --snap S.npz --experiments E.npz --folder7 F7 --folder8 F8
 
 ``snap``: one continuous closed-loop record of many random fourth-order moves of the paper's plant
 with the true dynamic-LPV (snap) feedforward, so that ``u`` steps at every snap switch while ``y``
@@ -222,16 +223,63 @@ def time_identify(data, extra=(), env=()) -> dict:
         rss = re.search(r"Maximum resident set size \(kbytes\): (\d+)", p.stderr)
         cpu = sum(float(m) for m in re.findall(r"(?:User|System) time \(seconds\): ([\d.]+)", p.stderr))
         err = theta_error(out) if p.returncode == 0 else None
+        made = json.loads(out.read_text()) if p.returncode == 0 else {}
+        method = made.get("method", {})
         lines = [ln for ln in p.stderr.splitlines() if not ln.startswith("\t")
                  and "Command being timed" not in ln]
         return {"wall": wall, "cpu": cpu, "rss_mb": int(rss.group(1)) / 1024 if rss else None,
                 "rc": p.returncode, "theta_snap_error": err, "load": load,
+                "samples": method.get("samples"), "experiments": method.get("experiments"),
                 "stderr": "\n".join(lines), "stdout": p.stdout}
+
+
+REPORT_CASES = (
+    ("snap", "continuous 1e6-sample snap record", ()),
+    ("snap", "continuous 1e6-sample snap record, increments noise model", ("--noise-model", "increments")),
+    ("experiments", "333 x 3000-sample experiments in one file", ()),
+    ("folder7", "1e7 samples: 3,333 experiments from a folder", ()),
+    ("folder7", "1e7 samples: 3,333 experiments from a folder, --workers 2", ("--workers", "2")),
+    ("folder8", "1e8 samples: 33,333 experiments from a folder", ()),
+)
+
+
+def report(out, paths: dict) -> dict:
+    """Every case of :data:`REPORT_CASES` whose data are given, one identify process each; written to ``out``
+    (what appendix A1 shows)."""
+    import platform
+
+    rows = []
+    for key, what, flags in REPORT_CASES:
+        if not paths.get(key):
+            continue
+        r = time_identify(paths[key], flags)
+        summary = r["stdout"].splitlines()
+        rows.append({"case": what, "flags": " ".join(flags), "samples": r["samples"],
+                     "experiments": r["experiments"], "wall_s": round(r["wall"], 2),
+                     "cpu_s": round(r["cpu"], 2), "peak_mib": round(r["rss_mb"]), "exit": r["rc"],
+                     "theta_snap_error": r["theta_snap_error"], "load": round(r["load"], 2),
+                     "processing": next((ln.strip() for ln in summary if "processing:" in ln), ""),
+                     "batches": next((ln.strip() for ln in summary if "in batches:" in ln), "")})
+        print(f"{what}: wall {r['wall']:.2f} s, peak {r['rss_mb']:.0f} MiB, theta_snap error "
+              f"{r['theta_snap_error']}", flush=True)
+    # the fixed cost of every identify process: the interpreter and the imports (best of three)
+    startup = []
+    for _ in range(3):
+        t0 = time.perf_counter()
+        subprocess.run([sys.executable, "-c", "import lpvff.cli.main, scipy.signal"], cwd=ROOT, check=True)
+        startup.append(time.perf_counter() - t0)
+    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, cwd=ROOT)
+    res = {"machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores",
+           "lpvff_commit": commit.stdout.strip() or None, "date": time.strftime("%Y-%m-%d"),
+           "openblas_num_threads": os.environ.get("OPENBLAS_NUM_THREADS", "unset"),
+           "startup_s": round(min(startup), 2), "rows": rows}
+    Path(out).write_text(json.dumps(res, indent=1) + "\n")
+    return res
 
 
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("what", choices=("snap", "experiments", "folder", "time", "theta"))
+    ap.add_argument("what", choices=("snap", "experiments", "folder", "time", "theta", "report"))
     ap.add_argument("path")
     ap.add_argument("--n", type=float, default=1e6)
     ap.add_argument("--k", type=int, default=None)
@@ -240,6 +288,8 @@ def main(argv=None) -> None:
                     help="snap: simulate the whole record in one piece (no junctions; slow)")
     ap.add_argument("--midpoint", action="store_true",
                     help="snap: record the mean of the two limits of u at each switch (see the docstring)")
+    for key in ("snap", "experiments", "folder7", "folder8"):
+        ap.add_argument(f"--{key}", default=None, help=f"report: the {key} data")
     ap.add_argument("--env", action="append", default=[],
                     help="NAME=VALUE for the timed process (NAME= unsets it)")
     a, rest = ap.parse_known_args(argv)   # unknown flags go to identify
@@ -258,6 +308,8 @@ def main(argv=None) -> None:
         print(f"wrote {a.path}: {info}")
     elif a.what == "folder":
         print("wrote " + write_folder(a.path, a.k or 33_333))
+    elif a.what == "report":
+        report(a.path, {k: getattr(a, k) for k in ("snap", "experiments", "folder7", "folder8")})
     elif a.what == "theta":
         print(f"theta_snap error {theta_error(a.path):.3g}")
     else:

@@ -176,3 +176,19 @@ def test_batches_on_a_dask_cluster_equal_the_in_process_ones(record, batched):
     g = one.grid()
     for c in ("velocity", "acceleration", "snap"):
         np.testing.assert_array_equal(one.theta(c, g), two.theta(c, g))
+
+
+@pytest.mark.parametrize("experiment", [36, 37])        # one in the pilot (every second one), one not
+def test_a_jump_inside_an_experiment_is_refused_naming_its_file_row(folder, record, tmp_path, experiment):
+    from lpvff.errors import DataError
+
+    n = folder[1]
+    row = experiment * n + 1200
+    cols = {c: np.array(v) for c, v in record.file_columns().items()}
+    cols["y"][row:(experiment + 1) * n] += 1e-3
+    save_record(str(tmp_path / "jump"), cols)
+    bad = load_record(str(tmp_path / "jump"))
+    plan = batches.batch_plan(bad, **SIZES)
+    assert (experiment * n, (experiment + 1) * n) in plan.pilot or experiment % 2
+    with pytest.raises(DataError, match=f"at row {row}, inside experiment {experiment}"):
+        batches.identify_in_batches(bad, plan, processes=1)

@@ -154,3 +154,60 @@ def test_progress_is_called_once_per_experiment_and_once_for_the_fit(there_and_b
     identify(t, d.u, d.y, d.rho, experiment=experiment, method=method, n_restarts=0,
              progress=lambda: calls.append(1))
     assert len(calls) == progress_steps(2) == 3
+
+
+# ------------------------------------------------------------------ long experiments split at rests
+@pytest.fixture(scope="module")
+def pushed_moves():
+    """Six moves with 0.3 s rests (a static-LPV feedforward: the axis settles in them), and a constant
+    1 mN push on mass 1 that no model term has."""
+    from lpvff.model.paper import true_feedforwards
+
+    traj = multi_move([0.2, 0.6, 0.3, 0.7, 0.25, 0.65, 0.2], Bounds(0.5, 2, 10, 100), Ts=2e-3, dwell=0.3)
+    return simulate(traj, true_feedforwards(P)["static_lpv"], controller=S.controller, Ts=2e-3, substeps=4,
+                    disturbance=lambda t, x: 1e-3 + 0 * t)
+
+
+def test_a_long_experiment_is_split_at_the_middle_of_its_rests(pushed_moves):
+    from lpvff.identification.identify import _still, fitted_parts
+
+    d = pushed_moves
+    parts, splits = fitted_parts(d.t, d.y, None, longest=1000)
+    assert splits == 5 and len(parts) == 6                    # the five rests between the six moves
+    assert parts[0].start == 0 and parts[-1].stop == d.t.size
+    assert all(a.stop == b.start for a, b in zip(parts, parts[1:]))
+    still = _still(d.t, d.y)
+    assert all(still[s.start - 20:s.start + 20].all() for s in parts[1:])   # inside a rest
+    assert fitted_parts(d.t, d.y, None, longest=d.t.size) == ([slice(0, d.t.size)], 0)
+
+
+def test_w_restarted_at_each_rest_keeps_a_missing_force_in_its_own_move(pushed_moves):
+    """The push (a force the model lacks) makes the true model's w residual grow as t^2 over the
+    record; integrated from each rest, where the momentum is zero, it stays within one move."""
+    from lpvff.identification.identify import fitted_parts
+    from lpvff.model.spec import ModelSpec, force_integral, regressors
+
+    d, spec = pushed_moves, ModelSpec.paper()
+    th = P.theta(d.y_true)
+
+    def residual(parts):
+        out = []
+        for s in parts:
+            reg = regressors(spec, d.t[s], d.y_true[s])
+            out.append(force_integral(d.t[s], d.u[s], 2) - sum(np.asarray(th[c])[s] * reg[c] for c in spec.columns))
+        return np.concatenate(out)
+
+    whole = residual([slice(0, d.t.size)])
+    split = residual(fitted_parts(d.t, d.y, None, longest=1000)[0])
+    assert np.max(np.abs(split)) < 0.1 * np.max(np.abs(whole))
+
+
+def test_identify_says_it_split_a_long_experiment(pushed_moves, monkeypatch):
+    from lpvff.identification import identify as ident_module
+
+    monkeypatch.setattr(ident_module, "SPLIT_SAMPLES", 1000)
+    monkeypatch.setattr(ident_module.fitted_parts, "__defaults__", (None, 1000))
+    d = pushed_moves
+    res = identify(d.t, d.u, d.y, d.rho)
+    assert res.processing.rest_splits == 5 and res.processing.experiments == 1
+    assert "split at 5 rests" in res.summary()

@@ -20,6 +20,13 @@ regressors, and the command screens the whole record first: on 1e8 samples (33,3
    hyperparameters. If the tuned length scale then asks for another basis, the stream runs again
    with that basis (at most :data:`BASIS_PASSES` passes in all).
 
+On a ``dask.distributed`` cluster (``identify --workers N`` or ``--scheduler ADDRESS``) this process
+reads each batch and scatters it to a worker, which screens, prepares and reduces it; at most two
+batches per worker are in flight. A real cluster needs the same Python, numpy, scipy and lpvff on
+every worker, a scheduler both sides reach, and the bandwidth for the record itself (a batch of
+2e6 rows is about 100 MB); workers that read their own rows from shared storage would send only
+their statistics back, but that is not built.
+
 What differs from the in-memory fit, and the summary says so: the length scale is plugged in, not
 integrated out (chapter 6's mixture would need a pass over the data per group of length scales; with
 this many rows its posterior is narrow); and the fit's check of itself (residual, whiteness,
@@ -35,12 +42,12 @@ import numpy as np
 
 from lpvff import signals
 from lpvff.data.faults import FaultReport, Finding, screen
-from lpvff.data.io import Record, experiment_slices, release
+from lpvff.data.io import Record, release
 from lpvff.gp.estimator import KernelEstimator, WeightStatistics, basis_for
 from lpvff.gp.kernels import ConstantKernel
 from lpvff.gp.threads import limited_blas
 from lpvff.model.spec import ModelSpec, force_integral, regressors as model_regressors
-from lpvff.identification.identify import (MAX_NUISANCE, Identification, IdentifyOptions, Processing,
+from lpvff.identification.identify import (MAX_NUISANCE, Identification, IdentifyOptions, Processing, fitted_parts,
                                            identify, prepare_experiments, progress_steps, to_json)
 
 STREAM_SAMPLES = 5_000_000
@@ -156,7 +163,7 @@ class _Reduced:
 def _prepared_rows(rec: Record, spec: ModelSpec, processing: Processing, opts: IdentifyOptions):
     """identify's preprocessing of one screened batch, with the pilot's processing: the fitted rows
     (batch indices), rho, w and the regressors there."""
-    parts = experiment_slices(rec.n, rec.experiment)
+    parts, _ = fitted_parts(rec.t, rec.y, rec.experiment)
     t, y = rec.t, rec.y
     w = np.concatenate([force_integral(t[s], rec.u[s], spec.integrations) for s in parts])
     if processing.method == "raw":
@@ -271,7 +278,11 @@ def identify_in_batches(record: Record, plan: BatchPlan, processes: int | None =
     batches, or the workers of a ``dask.distributed`` ``client`` (``identify --workers`` and
     ``--scheduler``); the result does not depend on which, or on how many."""
     spec, opts = plan.spec, plan.options
-    pilot_rec, _ = screen(_read(record, list(plan.pilot)), purpose="identify")
+    # each pilot experiment screened on its own, so that a message names its file rows
+    screened = [screen(_read(record, [span]), purpose="identify")[0] for span in plan.pilot]
+    pilot_rec = Record(*(None if getattr(screened[0], c) is None else np.concatenate([getattr(e, c) for e in screened])
+                         for c in ("t", "r", "rho", "u", "y")), source=record.source,
+                       experiment=np.repeat(np.arange(len(screened)), [e.n for e in screened]))
     pilot = identify(pilot_rec.t, pilot_rec.u, pilot_rec.y, pilot_rec.rho, spec=spec,
                      experiment=pilot_rec.experiment, options=opts.with_(progress=None, integrate=False))
     if progress is not None:

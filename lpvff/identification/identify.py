@@ -77,6 +77,14 @@ STILL_WINDOW = 0.01
 """[s] Moving average of the position whose speed decides where an axis rests (_still)."""
 STILL_SPEED = 1e-3
 """The axis rests where that speed is below this fraction of its peak."""
+SPLIT_SAMPLES = 100_000
+"""An experiment longer than this is split at its rests (:func:`fitted_parts`): the errors of the force
+integral (a feedback force held between samples, a step not told apart) add up in ``w`` over an
+experiment; over the book's records (up to 25,000 samples, integrated whole as the paper does) they
+stay below the noise, over 1e6 samples they do not (the snap record of issue 18: theta_snap 74 % off
+integrated whole, 0.3 % split at its rests)."""
+SPLIT_REST = 0.1
+"""[s] A rest at least this long is a place to split a long experiment (at its middle)."""
 REST_SPAN = 0.1
 """[s] At most this much of an experiment's leading rest is averaged for its origin (rest_origin)."""
 MIN_REST_SAMPLES = 5
@@ -162,12 +170,14 @@ class Processing:
     batches: int | None = None        # batches of whole experiments the record was reduced in (batches.py)
     pilot_experiments: int | None = None   # experiments of the pilot that started the batched fit
     passes: int | None = None         # passes over the record of the batched fit
+    rest_splits: int = 0              # long experiments split at this many rests (fitted_parts)
 
     def to_dict(self) -> dict:
         return {"name": self.method, "cutoff_hz": self.cutoff_hz, "decimation": int(self.decimation),
                 "fitted_samples": int(self.sample_index.size), "noise_std": float(self.noise_std),
                 **({"samples": int(self.samples)} if self.samples is not None else {}),
                 "experiments": int(self.experiments), "noise_model": self.noise_model,
+                **({"rest_splits": int(self.rest_splits)} if self.rest_splits else {}),
                 **({"equations": int(self.equations)} if self.equations is not None else {}),
                 **({"batches": {"batches": int(self.batches), "pilot_experiments": int(self.pilot_experiments),
                                 "passes": int(self.passes)}} if self.batches is not None else {})}
@@ -252,6 +262,7 @@ class Identification:
                  f"  processing: {p.method}{filt}, "
                  f"{'every sample' if p.decimation == 1 else f'every {p.decimation}-th sample'}, "
                  f"{p.sample_index.size} fitted{of}, {p.experiments} experiment(s)"
+                 + (f" split at {p.rest_splits} rests (integrated from each)" if p.rest_splits else "")
                  + (f", position noise {p.noise_std:.2g} m" if p.noise_std else ""),
                  *([f"  in batches: {p.batches} batches of whole experiments, {p.passes} pass(es) over the record; "
                     f"hyperparameters started from a pilot of {p.pilot_experiments} experiments, on whose rows the "
@@ -326,6 +337,38 @@ def _still(t, y):
     v = signals.smoothed_speed(t, y, STILL_WINDOW)
     vmax = float(v.max()) if v.size else 0.0
     return v < STILL_SPEED * vmax if vmax > 0 else np.ones(y.size, bool)
+
+
+def fitted_parts(t, y, experiment=None, longest: int = SPLIT_SAMPLES) -> tuple[list, int]:
+    """The row ranges identify integrates ``u`` over: the experiments, each longer than ``longest`` split
+    at the middle of its rests of at least :data:`SPLIT_REST` seconds; and how many splits were made.
+
+    At a rest the axis's momentum is zero (to the noise), so ``w`` may start again from zero there, with
+    the positions measured from that rest (:func:`rest_origin`): an error of the integral then stays
+    in its own move instead of drifting ``w`` for the rest of the record. Only rests with motion on
+    either side are split (a leading or trailing rest stays with its move)."""
+    parts = experiment_slices(t.size, experiment)
+    out, splits = [], 0
+    for s in parts:
+        n = s.stop - s.start
+        if n <= longest:
+            out.append(s)
+            continue
+        ts = t[s]
+        still = _still(ts, y[s])
+        edges = np.flatnonzero(np.diff(np.concatenate([[0], still.astype(np.int8), [0]])))
+        starts, stops = edges[::2], edges[1::2]
+        need = max(int(np.ceil(SPLIT_REST / signals.sample_time(ts))), 2 * MIN_REST_SAMPLES)
+        inner = ((stops - starts) >= need) & (starts > 0) & (stops < n)     # a rest between two moves
+        cuts = [int(c) for c in (starts + stops)[inner] // 2]
+        last = 0
+        for c in cuts:
+            if c - last >= MIN_EXPERIMENT_SAMPLES and n - c >= MIN_EXPERIMENT_SAMPLES:
+                out.append(slice(s.start + last, s.start + c))
+                last = c
+                splits += 1
+        out.append(slice(s.start + last, s.stop))
+    return out, splits
 
 
 def rest_origin(t, y, span: float = REST_SPAN) -> float:
@@ -424,7 +467,9 @@ def identify(t, u, y, rho, *, spec: ModelSpec | None = None, experiment=None, w=
 
     ``t, u, y`` are (N,), ``rho`` (N,) or (N, d); ``experiment`` an optional (N,) label per row.
     ``w`` may be given (e.g. the simulator's exact double integral); otherwise it is the n-fold
-    integral of ``u`` per experiment.  How the record is processed and fitted is an
+    integral of ``u`` per experiment (:func:`~lpvff.model.spec.force_integral`: a step of the force
+    at a sample integrated with its left limit), an experiment longer than :data:`SPLIT_SAMPLES`
+    split at its rests (:func:`fitted_parts`).  How the record is processed and fitted is an
     :class:`IdentifyOptions` (``options``), whose fields may also be given by name
     (``identify(t, u, y, rho, method="raw")`` is ``options=IdentifyOptions(method="raw")``).
 
@@ -452,7 +497,7 @@ def identify(t, u, y, rho, *, spec: ModelSpec | None = None, experiment=None, w=
     if noise_model not in NOISE_MODELS:
         raise LpvffError(f"noise_model must be one of {NOISE_MODELS}, got {noise_model!r}")
     t, u, y, rho = _check(t, u, y, rho)
-    parts = experiment_slices(t.size, experiment)
+    parts, splits = fitted_parts(t, y, experiment)
     for s in parts:
         if s.stop - s.start < MIN_EXPERIMENT_SAMPLES:
             raise DataError(f"experiment at rows {s.start}-{s.stop - 1} has {s.stop - s.start} samples; "
@@ -476,11 +521,11 @@ def identify(t, u, y, rho, *, spec: ModelSpec | None = None, experiment=None, w=
         acc = np.concatenate([signals.second_derivative(t[s], y[s] - y[s][0])[1:-1] for s in parts])
         rel = np.sqrt(6) * sig / Ts**2 / max(float(np.sqrt(np.mean(acc**2))), 1e-300)
         if rel < RAW_NOISE_LIMIT:
-            return _fit_raw(spec, t, y, rho, w, parts, None, sig, opts, noise_model, stick_fraction)
+            return _split(_fit_raw(spec, t, y, rho, w, parts, None, sig, opts, noise_model, stick_fraction), splits)
         longest = max(parts, key=lambda s: s.stop - s.start)
         cutoff = signals.choose_cutoff(t[longest], y[longest], sig)
     if method == "raw":
-        return _fit_raw(spec, t, y, rho, w, parts, cutoff, sig, opts, noise_model, stick_fraction)
+        return _split(_fit_raw(spec, t, y, rho, w, parts, cutoff, sig, opts, noise_model, stick_fraction), splits)
     if method == "filtered_output" and cutoff is None:
         longest = max(parts, key=lambda s: s.stop - s.start)
         cutoff = signals.choose_cutoff(t[longest], y[longest], sig)
@@ -499,13 +544,13 @@ def identify(t, u, y, rho, *, spec: ModelSpec | None = None, experiment=None, w=
     reg.update(_sources(spec, t, rho, parts, positions, chains))
     if increments:
         op = IncrementOperator(tuple(blocks), spec.integrations)
-        return _fit_increments(spec, rho, reg, np.concatenate(W), op, proc, _rho_range(rho), opts)
+        return _split(_fit_increments(spec, rho, reg, np.concatenate(W), op, proc, _rho_range(rho), opts), splits)
     lab = np.concatenate(nuis)
     # a constant per experiment absorbs what the origin's noise leaves in theta_a (y - y0); with many
     # experiments (each measured from the mean of its leading rest) the origins are good enough alone
     for k in range(len(parts) if len(parts) <= MAX_NUISANCE else 0):
         reg[f"{NUISANCE}_{k}" if len(parts) > 1 else NUISANCE] = (lab == k).astype(float)
-    return _fit(spec, rho[idx], reg, np.concatenate(W), proc, _rho_range(rho), opts, noisy=True)
+    return _split(_fit(spec, rho[idx], reg, np.concatenate(W), proc, _rho_range(rho), opts, noisy=True), splits)
 
 
 @dataclass(frozen=True)
@@ -663,6 +708,15 @@ def prepare_experiments(spec: ModelSpec, t, y, w, parts, cutoff: float, opts: "I
                 REG[c].append(reg[c][keep])
             nuis.append(k * np.ones(keep.size, dtype=int))
     return Prepared(idx, W, REG, nuis, blocks, positions, chains)
+
+
+def _split(ident: Identification, splits: int) -> Identification:
+    """The identification with its processing's count of experiments as recorded and of rest splits."""
+    if not splits:
+        return ident
+    p = ident.processing
+    return dataclasses.replace(ident, processing=dataclasses.replace(
+        p, experiments=p.experiments - splits, rest_splits=splits))
 
 
 def _sources(spec, t, rho, parts, positions, chains) -> dict:
