@@ -37,8 +37,11 @@ STEP_SPIKE = 8.0
 """A step of a sampled force changes its first difference at one sample by at least this many times the
 change two and three samples away (a smooth force's first differences change slowly, a kink's for good)."""
 
-STEP_FLOOR = 1e-3
-"""... and by more than this fraction of the force's range (noise is not a step)."""
+STEP_FLOOR = 1e-2
+"""... and by more than this fraction of the force's range. Smaller jumps are left to the trapezoid:
+a measured force jumps by a fraction of a percent of its range where a controller switches or its
+noise peaks (six such jumps of 0.15 % on the EMPS estimation record), and there the record does
+not say whether the jump was held or passed within the interval."""
 
 
 def held_steps(u) -> np.ndarray:
