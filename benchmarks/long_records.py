@@ -28,12 +28,14 @@ peak resident memory and the load average, and the theta_snap error against the 
 
 Integration convention: the simulator applies the force in continuous time, so at a snap switch on
 the sample grid ``u`` jumps *at* the sample and the record holds its right limit (as a drive that
-holds each sample does). A plain trapezoid then over-counts ``Ts/2 du`` of momentum at every switch,
-and ``w`` drifts by a constant per move (2.7e-6 for a 0.3 m move), which 1990 moves add up;
-identify therefore integrates the interval before each step of ``u`` with its left limit
-(:func:`lpvff.signals.held_steps`, :func:`lpvff.model.spec.force_integral`). ``--midpoint``
-records the mean of the two limits at the switch instead (what a plain trapezoid needs).
-``--continuous`` simulates the whole record in one piece (no junctions, about 8 minutes for 1e6).
+holds each sample does). A plain trapezoid then over-counts ``Ts/2 du`` of momentum at every switch;
+the switches' jumps sum to zero over a move but their moments do not, so ``w`` drifts by a constant
+per move (2.7e-6 for a 0.3 m move), which thousands of moves add up. identify splits such a long
+experiment at its rests (:func:`lpvff.identification.identify.fitted_parts`), so that the drift
+stays within a move; ``held_steps=True`` would integrate each detected step with its left limit
+instead (:func:`lpvff.signals.held_steps`). ``--midpoint`` records the mean of the two limits at the
+switch (what a plain trapezoid needs). ``--continuous`` simulates the whole record in one piece (no
+junctions, about 7 minutes for 1e6 samples).
 """
 from __future__ import annotations
 

@@ -9,10 +9,16 @@ accurate for a smooth force (the trapezoid's error telescopes to
     w(t)  = trapz_0^t w' - Ts^2/12 (u(t) - u(0)),        w(0) = w'(0) = 0.
 
 A measured force that steps at a sample (a snap feedforward at each snap switch, a pulse: a
-drive holds each value until the next sample, a simulator records the right limit) is integrated
-over the interval before each step with the force's left limit there instead of the trapezoid's
-mean of the two values (:func:`held_steps`): the trapezoid would add ``Ts/2`` times the step to
-the momentum at every step, and ``w`` would drift by that for the rest of the record.
+drive holds each value until the next sample, a simulator records the right limit) can be
+integrated over the interval before each step with the force's left limit there instead of the
+trapezoid's mean of the two values (:func:`held_steps`, ``steps=``): the trapezoid adds ``Ts/2``
+times the step to the momentum at every step. It is not identify's default: a snap
+feedforward's steps sum to zero over a move, so the trapezoid's errors largely cancel, and a
+detector that finds only some of them does harm (on the 1e6-sample snap record of issue 18,
+finding only the steps above 1 % of the range moved theta_snap from 0.3 % to 9 % off), while on
+a measured force it finds jumps that are not held steps at all (EMPS: six jumps of 0.15 % of the
+range, which moved chapter 8's fit of the paper's model to another optimum). A long experiment
+is split at its rests instead (:func:`lpvff.identification.identify.fitted_parts`).
 
 Derivatives of the output use central differences, optionally after a zero-phase
 Butterworth low-pass (paper Remark 7: under noise the output has to be smoothed
@@ -37,11 +43,8 @@ STEP_SPIKE = 8.0
 """A step of a sampled force changes its first difference at one sample by at least this many times the
 change two and three samples away (a smooth force's first differences change slowly, a kink's for good)."""
 
-STEP_FLOOR = 1e-2
-"""... and by more than this fraction of the force's range. Smaller jumps are left to the trapezoid:
-a measured force jumps by a fraction of a percent of its range where a controller switches or its
-noise peaks (six such jumps of 0.15 % on the EMPS estimation record), and there the record does
-not say whether the jump was held or passed within the interval."""
+STEP_FLOOR = 1e-3
+"""... and by more than this fraction of the force's range (noise is not a step)."""
 
 
 def held_steps(u) -> np.ndarray:

@@ -211,3 +211,17 @@ def test_identify_says_it_split_a_long_experiment(pushed_moves, monkeypatch):
     res = identify(d.t, d.u, d.y, d.rho)
     assert res.processing.rest_splits == 5 and res.processing.experiments == 1
     assert "split at 5 rests" in res.summary()
+
+
+def test_held_steps_change_nothing_where_the_force_has_no_step(there_and_back):
+    """``held_steps=True`` integrates each step of u with its left limit; a feedback-only record has none
+    (lpvff.signals.held_steps finds nothing), and the identification is the default's, bit for bit."""
+    from lpvff import signals
+
+    d = there_and_back
+    assert signals.held_steps(d.u).size == 0
+    a = identify(d.t, d.u, d.y, d.rho, integrate=False)
+    b = identify(d.t, d.u, d.y, d.rho, integrate=False, held_steps=True)
+    np.testing.assert_array_equal(a.w, b.w)
+    g = a.grid()
+    np.testing.assert_array_equal(a.theta("snap", g), b.theta("snap", g))

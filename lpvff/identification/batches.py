@@ -165,7 +165,7 @@ def _prepared_rows(rec: Record, spec: ModelSpec, processing: Processing, opts: I
     (batch indices), rho, w and the regressors there."""
     parts, _ = fitted_parts(rec.t, rec.y, rec.experiment)
     t, y = rec.t, rec.y
-    w = np.concatenate([force_integral(t[s], rec.u[s], spec.integrations) for s in parts])
+    w = np.concatenate([force_integral(t[s], rec.u[s], spec.integrations, opts.held_steps) for s in parts])
     if processing.method == "raw":
         regs = [model_regressors(spec, t[s], y[s], smooth=signals.lowpass(t[s], y[s], processing.cutoff_hz))
                 for s in parts]

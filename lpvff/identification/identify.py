@@ -419,7 +419,10 @@ class IdentifyOptions:
     (``lowpass``/``filtered_output``) or pre-filters ``y`` (``raw``); ``sigma`` the noise level;
     ``decimate``/``spacing`` the thinning (every ``spacing * fs / (2 cutoff)``-th sample); ``edge``
     the cutoff periods dropped at each end of every experiment; ``order`` the Butterworth order;
-    ``noise_model`` and ``stick_fraction`` as in :func:`identify`.
+    ``noise_model`` and ``stick_fraction`` as in :func:`identify`; ``held_steps`` integrates the
+    interval before each step of ``u`` with the force's left limit (:func:`lpvff.signals.held_steps`;
+    off by default: a detector finds all of a snap feedforward's steps or it does harm, module
+    :mod:`lpvff.signals`).
 
     Fit: ``solver`` of the :class:`~lpvff.gp.estimator.KernelEstimator`; ``kernels`` start
     kernels by column (a warm start: the spec's other columns get :func:`default_kernels`) and
@@ -442,6 +445,7 @@ class IdentifyOptions:
     edge: float = 1.0
     order: int = 4
     stick_fraction: float | None = None
+    held_steps: bool = False
     solver: str = "scalable"
     kernels: dict | None = None
     noise_variance: float | None = None
@@ -467,9 +471,8 @@ def identify(t, u, y, rho, *, spec: ModelSpec | None = None, experiment=None, w=
 
     ``t, u, y`` are (N,), ``rho`` (N,) or (N, d); ``experiment`` an optional (N,) label per row.
     ``w`` may be given (e.g. the simulator's exact double integral); otherwise it is the n-fold
-    integral of ``u`` per experiment (:func:`~lpvff.model.spec.force_integral`: a step of the force
-    at a sample integrated with its left limit), an experiment longer than :data:`SPLIT_SAMPLES`
-    split at its rests (:func:`fitted_parts`).  How the record is processed and fitted is an
+    integral of ``u`` per experiment (:func:`~lpvff.model.spec.force_integral`), an experiment
+    longer than :data:`SPLIT_SAMPLES` split at its rests (:func:`fitted_parts`).  How the record is processed and fitted is an
     :class:`IdentifyOptions` (``options``), whose fields may also be given by name
     (``identify(t, u, y, rho, method="raw")`` is ``options=IdentifyOptions(method="raw")``).
 
@@ -503,7 +506,7 @@ def identify(t, u, y, rho, *, spec: ModelSpec | None = None, experiment=None, w=
             raise DataError(f"experiment at rows {s.start}-{s.stop - 1} has {s.stop - s.start} samples; "
                             f"at least {MIN_EXPERIMENT_SAMPLES} needed")
     if w is None:
-        w = np.concatenate([force_integral(t[s], u[s], spec.integrations) for s in parts])
+        w = np.concatenate([force_integral(t[s], u[s], spec.integrations, opts.held_steps) for s in parts])
     else:
         w = np.asarray(w, dtype=float)
     poly = [t.name for t in spec.terms if t.kernel == "polynomial"]

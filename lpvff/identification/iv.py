@@ -97,7 +97,7 @@ def identify_iv(t, u, y, rho, r, *, n_filters: int = 3, filter_hz: float = 3.0, 
     if constant_value(r) is not None:
         raise DataError("the reference r does not move: it cannot serve as an instrument")
     Ts = signals.sample_time(t)
-    w = force_integral(t, u, 2)
+    w = force_integral(t, u, 2)          # the trapezoid, as identify's default
     reg = paper_regressors(t, y)
     reg[NUISANCE] = np.ones(t.size)
     spec = ModelSpec.paper()

@@ -431,12 +431,12 @@ def nfold_integral(t, f, n: int, steps=None) -> np.ndarray:
     raise LpvffError(f"integrations must be 1 or 2, got {n}")
 
 
-def force_integral(t, u, n: int) -> np.ndarray:
-    """``w``: the ``n``-fold integral of a measured force ``u`` (one experiment), each step of it
-    (:func:`lpvff.signals.held_steps`) held until the sample at which it is recorded. A regressor
+def force_integral(t, u, n: int, held: bool = False) -> np.ndarray:
+    """``w``: the ``n``-fold integral of a measured force ``u`` (one experiment); with ``held``, each step
+    of it (:func:`lpvff.signals.held_steps`) held until the sample at which it is recorded. A regressor
     computed from the position (a friction column's sign) switches somewhere inside an interval and is
     integrated by :func:`nfold_integral` alone."""
-    return nfold_integral(t, u, n, signals.held_steps(u))
+    return nfold_integral(t, u, n, signals.held_steps(u) if held else None)
 
 
 def regressors(spec: ModelSpec, t, x, *, smooth: np.ndarray | None = None, origin: float | None = None) -> dict:
