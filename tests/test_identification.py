@@ -208,9 +208,11 @@ def test_identify_says_it_split_a_long_experiment(pushed_moves, monkeypatch):
     monkeypatch.setattr(ident_module, "SPLIT_SAMPLES", 1000)
     monkeypatch.setattr(ident_module.fitted_parts, "__defaults__", (None, 1000))
     d = pushed_moves
-    res = identify(d.t, d.u, d.y, d.rho)
+    calls = []
+    res = identify(d.t, d.u, d.y, d.rho, progress=lambda: calls.append(1))
     assert res.processing.rest_splits == 5 and res.processing.experiments == 1
     assert "split at 5 rests" in res.summary()
+    assert len(calls) == ident_module.progress_steps(6)       # one per piece integrated, and the fit
 
 
 def test_held_steps_change_nothing_where_the_force_has_no_step(there_and_back):

@@ -323,7 +323,10 @@ def identify_in_batches(record: Record, plan: BatchPlan, processes: int | None =
 
 def record_steps(record: Record, plan: BatchPlan | None) -> int:
     """Progress calls of the identify command's computation on ``record`` (in memory or by ``plan``)."""
-    return plan.steps if plan is not None else progress_steps(record.n_experiments)
+    if plan is not None:
+        return plan.steps
+    # identify advances once per piece it integrates: the experiments, long ones split at their rests
+    return progress_steps(len(fitted_parts(np.asarray(record.t), np.asarray(record.y), record.experiment)[0]))
 
 
 def identify_record(record, spec: ModelSpec | None = None, solver: str = "scalable", method: str = "lowpass",

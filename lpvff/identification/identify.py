@@ -432,8 +432,9 @@ class IdentifyOptions:
     one-dimensional SE term is integrated out of the posterior (noisy fits only,
     :func:`lpvff.gp.estimator.integrate_length_scale`).
 
-    ``progress``: a function called once per experiment prepared and once when the estimator is
-    fitted (the command line's progress line: ``progress_steps(n_experiments)`` calls in all).
+    ``progress``: a function called once per experiment prepared (a long one once per piece between
+    its rests, :func:`fitted_parts`) and once when the estimator is fitted (the command line's
+    progress line: ``progress_steps(pieces)`` calls in all).
     """
 
     method: str = "lowpass"
