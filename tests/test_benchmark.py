@@ -6,7 +6,6 @@ solver, `python -c "import lpvff.studies.benchmark as b; print(b.run().rms())"`)
 LTI 9.81e-8 m (paper 9.9e-8), static LPV 5.30e-8 m (5.9e-8, ratio 0.90), dynamic LPV 1.84e-9 m
 (1.4e-9, ratio 1.31); true-parameter floor of dynamic LPV 1.51e-10 m.
 """
-import numpy as np
 import pytest
 
 from lpvff.studies.benchmark import PAPER_RMS, BenchmarkSettings, run

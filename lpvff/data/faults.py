@@ -496,7 +496,7 @@ class _Geometry:
             rss_f.append(rss)
             crit_f.append(rss / s2 + 2 * self.p0 * logn)
             p_f.append(2 * self.p0)
-        G, J = len(self.glitches), len(self.joins)
+        G = len(self.glitches)
         if not crit_f:
             return np.zeros(K, dtype=int), np.zeros(K, dtype=int), None, R0
         crit_f, rss_f, p_f = np.array(crit_f), np.array(rss_f), np.array(p_f)
@@ -513,7 +513,6 @@ class _Geometry:
 
 def _judge(x, first, last, sigma, peak, starts, stops, want_joins=True) -> list[_Event]:
     """The events of the flagged clusters, window shape by window shape."""
-    n = x.size
     exp = np.searchsorted(starts, first, side="right") - 1
     a = np.maximum(starts[exp], first - 2 - FIT_MARGIN)
     b = np.minimum(stops[exp], last + 3 + FIT_MARGIN)
@@ -540,7 +539,7 @@ def _judge(x, first, last, sigma, peak, starts, stops, want_joins=True) -> list[
             idx = a[sel][:, None] + np.arange(mm)[None, :]
             X = np.asarray(x[idx.reshape(-1)], dtype=float).reshape(idx.shape)
             kind, best, sig, R0 = geo.classify(X, sigma[sel], want_joins)
-            G, J = len(geo.glitches), len(geo.joins)
+            G = len(geo.glitches)
             for i in np.flatnonzero(kind):
                 row0 = int(a[sel][i])
                 val = X[i]
@@ -622,7 +621,7 @@ def _check_time_unit(record: Record) -> None:
         d1 = float(np.sqrt(np.mean(np.diff(y) ** 2)))
         d2 = float(np.sqrt(np.mean(np.diff(y, 2) ** 2)))
         if d1 > 0 and d2 < SMOOTH_MOTION * d1:
-            smooth = f"; y moves smoothly from sample to sample, as a densely sampled motion does"
+            smooth = "; y moves smoothly from sample to sample, as a densely sampled motion does"
     t = np.asarray(record.t[:BLOCK])
     if abs(Ts - 1.0) < 1e-9 and np.all(t == np.round(t)):
         cause = "t looks like a sample index, not a time in seconds"
