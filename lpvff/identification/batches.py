@@ -40,15 +40,15 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from lpvff import signals
 from lpvff.data.faults import FaultReport, Finding, screen
 from lpvff.data.io import Record, release
 from lpvff.gp.estimator import KernelEstimator, WeightStatistics, basis_for
 from lpvff.gp.kernels import ConstantKernel
 from lpvff.gp.threads import limited_blas
-from lpvff.model.spec import ModelSpec, force_integral, regressors as model_regressors
-from lpvff.identification.identify import (MAX_NUISANCE, Identification, IdentifyOptions, Processing, fitted_parts,
-                                           identify, prepare_experiments, progress_steps, to_json)
+from lpvff.model.spec import ModelSpec, force_integral
+from lpvff.identification.identify import (MAX_NUISANCE, Identification, IdentifyOptions, Processing, rho_range_of,
+                                           fitted_parts, identify, prepare_experiments, progress_steps,
+                                           raw_regressors, to_json)
 
 STREAM_SAMPLES = 5_000_000
 """Records longer than this, of more than :data:`MAX_NUISANCE` experiments, are identified in batches:
@@ -127,25 +127,18 @@ _RECORD: Record | None = None
 """The record the batch processes read (set before they are forked, so that they inherit it)."""
 
 
-def _read(record: Record, spans) -> Record:
-    """The rows ``spans`` (a list of (start, stop) of whole experiments) as an in-memory record; a
-    memory-mapped column's pages are handed back after the copy. One span keeps its file rows in
-    ``first_row`` (messages name them); several are numbered as experiments 0, 1, ..."""
+def _read(record: Record, a: int, b: int) -> Record:
+    """Rows ``a:b`` (whole experiments) as an in-memory record, its file rows kept in ``first_row`` (so
+    that messages name them); a memory-mapped column's pages are handed back after the copy."""
     def take(col):
         if col is None:
             return None
-        out = np.concatenate([np.array(col[a:b]) for a, b in spans])
+        out = np.array(col[a:b])
         release(col)
         return out
 
-    if len(spans) == 1:
-        (a, b), = spans
-        exp = take(record.experiment)
-        return Record(t=take(record.t), r=take(record.r), rho=take(record.rho), u=take(record.u),
-                      y=take(record.y), source=record.source, experiment=exp, first_row=record.first_row + a)
-    exp = np.repeat(np.arange(len(spans)), [b - a for a, b in spans])
     return Record(t=take(record.t), r=take(record.r), rho=take(record.rho), u=take(record.u), y=take(record.y),
-                  source=record.source, experiment=exp)
+                  source=record.source, experiment=take(record.experiment), first_row=record.first_row + a)
 
 
 @dataclass(frozen=True)
@@ -167,12 +160,9 @@ def _prepared_rows(rec: Record, spec: ModelSpec, processing: Processing, opts: I
     t, y = rec.t, rec.y
     w = np.concatenate([force_integral(t[s], rec.u[s], spec.integrations, opts.held_steps) for s in parts])
     if processing.method == "raw":
-        regs = [model_regressors(spec, t[s], y[s], smooth=signals.lowpass(t[s], y[s], processing.cutoff_hz))
-                for s in parts]
-        reg = {c: np.concatenate([r[c] for r in regs]) for c in spec.columns}
-        idx = np.arange(rec.n)
-        return idx, rec.rho, w, reg
-    prep = prepare_experiments(spec, t, y, w, parts, processing.cutoff_hz, opts.with_(progress=None), "w")
+        reg, _ = raw_regressors(spec, t, y, parts, processing.cutoff_hz)
+        return np.arange(rec.n), rec.rho, w, reg
+    prep = prepare_experiments(spec, t, y, w, parts, processing.cutoff_hz, opts, "w")
     idx = np.concatenate(prep.idx)
     return idx, rec.rho[idx], np.concatenate(prep.W), {c: np.concatenate(v) for c, v in prep.REG.items()}
 
@@ -192,7 +182,7 @@ def _reduce_rows(rec: Record, start: int, spec, processing, opts, bases) -> _Red
 def _reduce(task) -> _Reduced:
     """One batch in a forked process: its rows read from the record it inherited."""
     (a, b), *rest = task
-    return _reduce_rows(_read(_RECORD, [(a, b)]), a, *rest)
+    return _reduce_rows(_read(_RECORD, a, b), a, *rest)
 
 
 def _merge_tree(parts: list) -> WeightStatistics:
@@ -230,7 +220,7 @@ def _stream(record: Record, plan: BatchPlan, processing: Processing, bases: dict
         window = 2 * max(1, len(client.scheduler_info().get("workers", {})))
         pending: list = []
         for a, b in plan.batches:
-            rows = client.scatter(_read(record, [(a, b)]))      # sent once, not inside the task graph
+            rows = client.scatter(_read(record, a, b))      # sent once, not inside the task graph
             pending.append(client.submit(_reduce_rows, rows, a, *rest, pure=False))
             if len(pending) >= window:
                 done(pending.pop(0).result())
@@ -270,6 +260,13 @@ def _merged_findings(found: list) -> tuple:
     return tuple(out)
 
 
+def _box(reduced: list, record: Record) -> np.ndarray:
+    """The lowest and highest rho of every row of the batches: ``[lo, hi]`` (one scheduling variable) or a
+    (2, d) array, as :func:`~lpvff.gp.estimator.basis_for` and ``_rho_range`` take data."""
+    lo, hi = np.min([r.rho_low for r in reduced], axis=0), np.max([r.rho_high for r in reduced], axis=0)
+    return np.vstack([lo, hi]) if record.rho.ndim == 2 else np.array([lo[0], hi[0]])
+
+
 def identify_in_batches(record: Record, plan: BatchPlan, processes: int | None = None, client=None,
                         progress=None):
     """Identify ``record`` by ``plan`` (:func:`batch_plan`): ``(Identification, JSON dict, FaultReport)``.
@@ -279,12 +276,10 @@ def identify_in_batches(record: Record, plan: BatchPlan, processes: int | None =
     ``--scheduler``); the result does not depend on which, or on how many."""
     spec, opts = plan.spec, plan.options
     # each pilot experiment screened on its own, so that a message names its file rows
-    screened = [screen(_read(record, [span]), purpose="identify")[0] for span in plan.pilot]
-    pilot_rec = Record(*(None if getattr(screened[0], c) is None else np.concatenate([getattr(e, c) for e in screened])
-                         for c in ("t", "r", "rho", "u", "y")), source=record.source,
-                       experiment=np.repeat(np.arange(len(screened)), [e.n for e in screened]))
-    pilot = identify(pilot_rec.t, pilot_rec.u, pilot_rec.y, pilot_rec.rho, spec=spec,
-                     experiment=pilot_rec.experiment, options=opts.with_(progress=None, integrate=False))
+    screened = [screen(_read(record, a, b), purpose="identify")[0] for a, b in plan.pilot]
+    t, u, y, rho = (np.concatenate([getattr(e, c) for e in screened]) for c in ("t", "u", "y", "rho"))
+    pilot = identify(t, u, y, rho, spec=spec, experiment=np.repeat(np.arange(len(screened)), [e.n for e in screened]),
+                     options=opts.with_(integrate=False))
     if progress is not None:
         progress()
     p_est, processing = pilot.estimator, pilot.processing
@@ -302,16 +297,12 @@ def identify_in_batches(record: Record, plan: BatchPlan, processes: int | None =
             break
         # the tuned length scale wants another basis: reduce again with the one it asks for
         kernels, noise = dict(est.kernels_), float(est.noise_variance_)
-        lo, hi = np.min([r.rho_low for r in reduced], axis=0), np.max([r.rho_high for r in reduced], axis=0)
-        box = np.vstack([lo, hi]) if record.rho.ndim == 2 else np.array([lo[0], hi[0]])
-        bases = {name: None if isinstance(k, ConstantKernel) else basis_for(box, k, est.accuracy)
+        bases = {name: None if isinstance(k, ConstantKernel) else basis_for(_box(reduced, record), k, est.accuracy)
                  for name, k in kernels.items()}
     if progress is not None:
         progress()
     est._attach_samples(pilot.rho, pilot.regressors, pilot.w)
-    lo, hi = np.min([r.rho_low for r in reduced], axis=0), np.max([r.rho_high for r in reduced], axis=0)
-    rho_range = ((float(lo[0]), float(hi[0])) if record.rho.ndim == 1
-                 else tuple((float(a), float(b)) for a, b in zip(lo, hi)))
+    rho_range = rho_range_of(_box(reduced, record))
     proc = Processing(processing.method, processing.cutoff_hz, processing.decimation, processing.noise_std,
                       np.concatenate([r.rows for r in reduced]), sum(r.experiments for r in reduced),
                       noise_model="w", samples=record.n, batches=len(plan.batches),

@@ -404,7 +404,8 @@ def _check(t, u, y, rho):
     return t, u, y, rho
 
 
-def _rho_range(rho) -> tuple:
+def rho_range_of(rho) -> tuple:
+    """``(low, high)`` of one scheduling variable, or one such pair per column of ``rho``."""
     if rho.ndim == 1:
         return float(rho.min()), float(rho.max())
     return tuple((float(a), float(b)) for a, b in zip(rho.min(axis=0), rho.max(axis=0)))
@@ -548,13 +549,13 @@ def identify(t, u, y, rho, *, spec: ModelSpec | None = None, experiment=None, w=
     reg.update(_sources(spec, t, rho, parts, positions, chains))
     if increments:
         op = IncrementOperator(tuple(blocks), spec.integrations)
-        return _split(_fit_increments(spec, rho, reg, np.concatenate(W), op, proc, _rho_range(rho), opts), splits)
+        return _split(_fit_increments(spec, rho, reg, np.concatenate(W), op, proc, rho_range_of(rho), opts), splits)
     lab = np.concatenate(nuis)
     # a constant per experiment absorbs what the origin's noise leaves in theta_a (y - y0); with many
     # experiments (each measured from the mean of its leading rest) the origins are good enough alone
     for k in range(len(parts) if len(parts) <= MAX_NUISANCE else 0):
         reg[f"{NUISANCE}_{k}" if len(parts) > 1 else NUISANCE] = (lab == k).astype(float)
-    return _split(_fit(spec, rho[idx], reg, np.concatenate(W), proc, _rho_range(rho), opts, noisy=True), splits)
+    return _split(_fit(spec, rho[idx], reg, np.concatenate(W), proc, rho_range_of(rho), opts, noisy=True), splits)
 
 
 @dataclass(frozen=True)
@@ -763,14 +764,22 @@ def _term_of(spec: ModelSpec, column: str) -> str:
     raise KeyError(column)
 
 
-def _fit_raw(spec, t, y, rho, w, parts, cutoff, sig, o: IdentifyOptions, noise_model="w",
-             stick_fraction=STICK_FRACTION):
+def raw_regressors(spec: ModelSpec, t, y, parts, cutoff, opts: IdentifyOptions | None = None):
+    """The regressors on every sample (``method="raw"``; ``y`` pre-filtered at ``cutoff`` for the
+    derivatives, None: not filtered), per experiment, concatenated; and the smoothed positions. The one
+    raw preprocessing of :func:`identify`, also run batch by batch by :mod:`lpvff.identification.batches`."""
     smooth = [signals.lowpass(t[s], y[s], cutoff) for s in parts]
     regs = []
     for k, s in enumerate(parts):
-        _advance(o)
+        if opts is not None:
+            _advance(opts)
         regs.append(model_regressors(spec, t[s], y[s], smooth=smooth[k]))
-    reg = {c: np.concatenate([r[c] for r in regs]) for c in spec.columns}
+    return {c: np.concatenate([r[c] for r in regs]) for c in spec.columns}, smooth
+
+
+def _fit_raw(spec, t, y, rho, w, parts, cutoff, sig, o: IdentifyOptions, noise_model="w",
+             stick_fraction=STICK_FRACTION):
+    reg, smooth = raw_regressors(spec, t, y, parts, cutoff, o)
     reg.update(_sources(spec, t, rho, parts, smooth, [lambda A: A] * len(parts)))
     if noise_model == "increments":
         n = spec.integrations
@@ -784,10 +793,10 @@ def _fit_raw(spec, t, y, rho, w, parts, cutoff, sig, o: IdentifyOptions, noise_m
         blocks = tuple((s.start, s.stop, keep, signals.sample_time(t[s])) for s, keep in zip(parts, keeps))
         idx = np.concatenate([s.start + b[2] for s, b in zip(parts, blocks)])
         proc = Processing("raw", cutoff, 1, sig, idx, len(parts), noise_model="increments", samples=t.size)
-        return _fit_increments(spec, rho, reg, w, IncrementOperator(blocks, n), proc, _rho_range(rho),
+        return _fit_increments(spec, rho, reg, w, IncrementOperator(blocks, n), proc, rho_range_of(rho),
                                o.with_(integrate=False), noisy=False)
     proc = Processing("raw", cutoff, 1, sig, np.arange(t.size), len(parts), samples=t.size)
-    return _fit(spec, rho, reg, w, proc, _rho_range(rho), o.with_(integrate=False), noisy=False)
+    return _fit(spec, rho, reg, w, proc, rho_range_of(rho), o.with_(integrate=False), noisy=False)
 
 
 def _advance(o: IdentifyOptions) -> None:
