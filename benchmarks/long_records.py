@@ -18,8 +18,8 @@ plant and controller states that the noise drives (about 1e-8 m) restart, far be
 
 ``experiments``: ``k`` closed-loop experiments of 3000 samples (the same 0.2 -> 0.8 -> 0.2 m move
 as tests/test_faults.py, feedback only, its rests extended to 3000 samples), each with its own noise
-realisation, in one ``.npz`` with an ``experiment`` column. ``folder``: ``k`` such experiments (the
-333 realisations repeated) written block-wise as a folder of ``.npy`` columns (1e8 samples for the
+realisation, in one ``.npz`` with an ``experiment`` column. ``folder``: ``k`` such experiments (noise
+mixed from 333 realisations, see :func:`write_folder`) written block-wise as a folder of ``.npy`` columns (1e8 samples for the
 default k).
 
 ``time``: one ``python -m lpvff identify DATA --json`` process under ``/usr/bin/time -v``: wall time,
@@ -161,14 +161,19 @@ def continuous_snap_record(n: int = 1_000_000, seed: int = 0, dwell: float = 0.2
             "info": f"{len(points) - 1} moves, about {nsw} breaks, simulated in one piece in {sim_time:.0f} s"}
 
 
-def experiment_set(k: int = 333, seed: int = 7) -> dict:
-    """``k`` closed-loop experiments of 3000 samples, independent noise, with an experiment column."""
+def _experiment_trajectory():
+    """The 0.2 -> 0.8 -> 0.2 m move of :func:`experiment_set`, its rests extended to 3000 samples."""
     from lpvff.systems.trajectory import Bounds, multi_move
 
     tr = multi_move((0.2, 0.8, 0.2), Bounds(*BOUNDS), Ts=TS, dwell=0.5)
     m0 = int(round(tr.duration / TS)) + 1
     dwell = 0.5 + ((EXPERIMENT_SAMPLES - m0) // 3) * TS   # three rests
-    tr = multi_move((0.2, 0.8, 0.2), Bounds(*BOUNDS), Ts=TS, dwell=dwell)
+    return multi_move((0.2, 0.8, 0.2), Bounds(*BOUNDS), Ts=TS, dwell=dwell)
+
+
+def experiment_set(k: int = 333, seed: int = 7) -> dict:
+    """``k`` closed-loop experiments of 3000 samples, independent noise, with an experiment column."""
+    tr = _experiment_trajectory()
     m = int(round(tr.duration / TS)) + 1
     noise = SIGMA * np.random.default_rng(seed).standard_normal((k, m))
     d = _sim(tr, None, noise)
@@ -177,23 +182,45 @@ def experiment_set(k: int = 333, seed: int = 7) -> dict:
             "info": f"{k} experiments of {m} samples"}
 
 
-def write_folder(out, k: int = 33_333, base: int = 333) -> str:
+def write_folder(out, k: int = 33_333, base: int = 333, seed: int = 11) -> str:
+    """``k`` experiments of the :func:`experiment_set` move, each with its own noise realisation.
+
+    The closed loop is linear in the noise (the plant's stiffness follows the reference, not the
+    noisy position), so the record of noise ``n`` is the noise-free record plus the response to
+    ``n``. ``base`` experiments are simulated; experiment ``j`` of the folder is the noise-free record
+    plus ``sum_i c_ji (d_i - d_0)`` with ``c_j`` a random unit vector, which is the record of the
+    noise ``sum_i c_ji n_i``: white, of the same variance. Two experiments' noises correlate by
+    ``c_j . c_j'``, about ``1 / sqrt(base)`` (6 % for 333). (Repeating the ``base`` realisations, as
+    an earlier version did, lets the evidence count one realisation many times: the folder then
+    rewards fitting its noise.)
+    """
     cols = experiment_set(base)
     m = cols["t"].size // base
+    tr_t, r = cols["t"][:m], cols["r"][:m]
+    clean = _sim(_experiment_trajectory(), None, np.zeros((1, m)))
+    dev = {c: cols[c].reshape(base, m) - getattr(clean, c)[0] for c in ("u", "y")}
+    rng = np.random.default_rng(seed)
     n = k * m
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    for name in ("t", "r", "rho", "u", "y", "experiment"):
-        dtype = np.int64 if name == "experiment" else np.float64
-        arr = np.lib.format.open_memmap(out / f"{name}.npy", mode="w+", dtype=dtype, shape=(n,))
-        src = cols[name]
-        for e0 in range(0, k, base):
-            e1 = min(k, e0 + base)
-            a, b = e0 * m, e1 * m
-            arr[a:b] = (src[:b - a] + e0) if name == "experiment" else src[:b - a]
+    arrs = {name: np.lib.format.open_memmap(out / f"{name}.npy", mode="w+",
+                                           dtype=np.int64 if name == "experiment" else np.float64,
+                                           shape=(n,))
+            for name in ("t", "r", "rho", "u", "y", "experiment")}
+    for e0 in range(0, k, base):
+        e1 = min(k, e0 + base)
+        a, b = e0 * m, e1 * m
+        c = rng.standard_normal((e1 - e0, base))
+        c /= np.linalg.norm(c, axis=1, keepdims=True)
+        arrs["t"][a:b] = np.tile(tr_t, e1 - e0)
+        arrs["r"][a:b] = arrs["rho"][a:b] = np.tile(r, e1 - e0)
+        arrs["experiment"][a:b] = np.repeat(np.arange(e0, e1), m)
+        for name in ("u", "y"):
+            arrs[name][a:b] = (getattr(clean, name)[0] + c @ dev[name]).reshape(-1)
+    for arr in arrs.values():
         arr.flush()
-        del arr
-    return f"{k} experiments of {m} samples = {n} rows in {out}"
+    del arrs
+    return f"{k} experiments of {m} samples = {n} rows in {out} (noise mixed from {base} realisations)"
 
 
 def theta_error(json_path) -> float:

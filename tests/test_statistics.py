@@ -49,6 +49,24 @@ def test_statistics_are_those_of_the_stacked_least_squares_problem():
     assert many.r0 == pytest.approx(resid @ resid, rel=1e-10)
 
 
+@pytest.mark.parametrize("threads", [1, 2, 3])
+def test_reduction_on_threads_is_bit_identical_to_adding_the_blocks_one_by_one(threads):
+    """from_samples computes the blocks' QR factors on threads and combines them in block order:
+    the statistics equal, bit for bit, those of [H | w] built here and added block by block."""
+    rho, reg, w = problem(N=10_000)
+    basis = HilbertBasis(0.5, 0.45, 40)
+    H = np.column_stack([reg["a"], basis(rho) * reg["s"][:, None], reg["c"]])
+    by_hand = WeightStatistics(H.shape[1])
+    for i in range(0, w.size, 512):
+        by_hand.update(H[i:i + 512], w[i:i + 512])
+    st = WeightStatistics.from_samples(rho, reg, w, {"a": None, "s": basis, "c": None}, chunk=512,
+                                       threads=threads)
+    assert np.array_equal(st._Ra, by_hand._Ra)
+    assert st.n == w.size
+    assert st.sum_squares["w"] == pytest.approx(w @ w, rel=1e-13)
+    assert st.rho_range == (rho.min(), rho.max())
+
+
 @pytest.mark.parametrize("optimize", [False, True])
 def test_fit_from_statistics_equals_fit_on_samples(optimize):
     rho, reg, w = problem()

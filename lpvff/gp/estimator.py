@@ -41,6 +41,7 @@ well posed without costing accuracy (see the tests).
 from __future__ import annotations
 
 import dataclasses
+import os
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -52,7 +53,7 @@ from lpvff.gp.basis import ConstantBasis, HilbertBasis, SumBasis, TensorHilbertB
 from lpvff.errors import SolverError
 from lpvff.gp.functions import ParameterFunction
 from lpvff.gp.kernels import ConstantKernel, Kernel, SquaredExponential, SumKernel, TrigKernel
-from lpvff.gp.threads import limits_blas
+from lpvff.gp.threads import limited_blas, limits_blas
 
 EXACT_MAX_N = 20000
 """Largest record the exact solver accepts (its Gram matrix alone is 8 N^2 bytes)."""
@@ -63,6 +64,26 @@ _CHUNK = 4096
 HELD_OUT_RCOND = 1e-10
 """Smallest ratio of R's diagonal in :meth:`KernelEstimator.held_out_sse` solved by back substitution
 (below it, the regularised problem is near singular and lstsq truncates it)."""
+
+REDUCE_THREADS = None
+"""Threads of :meth:`WeightStatistics.from_samples` (None: :func:`reduce_threads` decides)."""
+
+MAX_REDUCE_THREADS = 4
+"""At most this many threads reduce blocks at once (each holds one block of the feature matrix)."""
+
+
+def reduce_threads() -> int:
+    """Threads for the blocks of a reduction: :data:`REDUCE_THREADS` if set, else the cores this
+    process may use, at most :data:`MAX_REDUCE_THREADS` (each block's QR runs single-threaded
+    under :func:`~lpvff.gp.threads.limited_blas`, so the threads, not BLAS, use the cores)."""
+    if REDUCE_THREADS is not None:
+        return max(1, int(REDUCE_THREADS))
+    try:
+        cores = len(os.sched_getaffinity(0))
+    except AttributeError:            # not Linux
+        cores = os.cpu_count() or 1
+    return max(1, min(cores, MAX_REDUCE_THREADS))
+
 
 REDUCER = None
 """Where :meth:`WeightStatistics.reduce` runs: None (in process) or a function with the signature of
@@ -131,7 +152,10 @@ class WeightStatistics:
         A = np.empty((w_block.size, self.P + 1), order="F")     # LAPACK's layout: no copy
         A[:, :self.P] = H_block
         A[:, self.P] = w_block
-        carry = self._qr(A)
+        return self._carry(self._qr(A), w_block.size)
+
+    def _carry(self, carry, rows: int) -> "WeightStatistics":
+        """Add the triangular factor ``carry`` of ``rows`` new rows."""
         for i, r in enumerate(self._levels):                   # binary-counter carry: merge equals
             if r is None:
                 self._levels[i] = carry
@@ -141,7 +165,7 @@ class WeightStatistics:
         else:
             self._levels.append(carry)
         self._combined = None
-        self.n += w_block.size
+        self.n += rows
         return self
 
     def add_sum_squares(self, name: str, x) -> None:
@@ -217,10 +241,16 @@ class WeightStatistics:
         return cls.from_samples(rho, regressors, w, bases, chunk)
 
     @classmethod
-    def from_samples(cls, rho, regressors: dict, w, bases: dict, chunk: int = 4096) -> "WeightStatistics":
+    def from_samples(cls, rho, regressors: dict, w, bases: dict, chunk: int = 4096,
+                     threads: int | None = None) -> "WeightStatistics":
         """Reduce samples block by block: each term's columns are ``phi`` (``bases[term]`` None) or
         ``phi * basis(rho)``.  The arrays may be memory-mapped (``np.load(..., mmap_mode="r")``): only
-        ``chunk`` rows are in memory at a time."""
+        a few blocks of ``chunk`` rows are in memory at a time.
+
+        The blocks' own QR factors (nearly all of the work) are computed on ``threads`` threads
+        (default :func:`reduce_threads`; LAPACK runs without the GIL), and combined in block order
+        as :meth:`update` combines them: the statistics are bit-identical for every thread count.
+        """
         layout, P = [], 0
         for name, basis in bases.items():
             m = 1 if basis is None else basis.M
@@ -228,22 +258,48 @@ class WeightStatistics:
             P += m
         st = cls(P, layout)
         N = len(w)
-        H = np.empty((min(chunk, N), P), order="F")
-        for i in range(0, N, chunk):
+
+        def block(i):
             r = np.asarray(rho[i:i + chunk], dtype=float)
             m = r.size
-            wb = np.asarray(w[i:i + chunk], dtype=float)
+            A = np.empty((m, P + 1), order="F")                 # [H | w] in LAPACK's layout
+            sums = []
             for name, basis, sl in layout:
                 phi = np.asarray(regressors[name][i:i + chunk], dtype=float)
-                st.add_sum_squares(name, phi)
+                sums.append((name, float(phi @ phi)))
                 if basis is None:
-                    H[:m, sl] = phi[:, None]
+                    A[:, sl] = phi[:, None]
                 else:
-                    H[:m, sl] = basis(r)
-                    H[:m, sl] *= phi[:, None]
-            st.add_sum_squares("w", wb)
-            st.add_rho(r)
-            st.update(H[:m], wb)
+                    A[:, sl] = basis(r)
+                    A[:, sl] *= phi[:, None]
+            A[:, P] = np.asarray(w[i:i + chunk], dtype=float)
+            sums.append(("w", float(A[:, P] @ A[:, P])))
+            return st._qr(A), sums, (float(r.min()), float(r.max())), m
+
+        def take(result):
+            factor, sums, box, m = result
+            for name, value in sums:
+                st.sum_squares[name] = st.sum_squares.get(name, 0.0) + value
+            st.add_rho(box)
+            st._carry(factor, m)
+
+        starts = range(0, N, chunk)
+        n_threads = reduce_threads() if threads is None else max(1, int(threads))
+        if n_threads == 1 or len(starts) < 2:
+            for i in starts:
+                take(block(i))
+            return st
+        from concurrent.futures import ThreadPoolExecutor
+
+        # single-threaded BLAS under the threads (a threaded one on top of them is slower than either)
+        with limited_blas(), ThreadPoolExecutor(n_threads) as pool:   # a bounded window of blocks in flight
+            pending = []
+            for i in starts:
+                pending.append(pool.submit(block, i))
+                if len(pending) > 2 * n_threads:
+                    take(pending.pop(0).result())
+            for f in pending:
+                take(f.result())
         return st
 
     def __repr__(self):

@@ -167,22 +167,23 @@ def _prepared_rows(rec: Record, spec: ModelSpec, processing: Processing, opts: I
     return idx, rec.rho[idx], np.concatenate(prep.W), {c: np.concatenate(v) for c, v in prep.REG.items()}
 
 
-def _reduce_rows(rec: Record, start: int, spec, processing, opts, bases) -> _Reduced:
+def _reduce_rows(rec: Record, start: int, spec, processing, opts, bases, threads: int | None = 1) -> _Reduced:
     """Screen, prepare and reduce one batch ``rec`` (rows ``start:`` of the record): here, in a forked
-    process, or on a dask worker."""
+    process, or on a dask worker (one thread each: the processes use the cores; None: here, alone,
+    the reduction's own threads)."""
     with limited_blas():
         rec, faults = screen(rec, purpose="identify")
         idx, rho, w, reg = _prepared_rows(rec, spec, processing, opts)
-        stats = WeightStatistics.from_samples(rho, reg, w, bases)
+        stats = WeightStatistics.from_samples(rho, reg, w, bases, threads=threads)
     rho_all = rec.rho.reshape(rec.n, -1)
     return _Reduced(stats, faults.findings, start + idx, rho_all.min(axis=0), rho_all.max(axis=0),
                     rec.n_experiments)
 
 
-def _reduce(task) -> _Reduced:
+def _reduce(task, threads: int | None = 1) -> _Reduced:
     """One batch in a forked process: its rows read from the record it inherited."""
     (a, b), *rest = task
-    return _reduce_rows(_read(_RECORD, a, b), a, *rest)
+    return _reduce_rows(_read(_RECORD, a, b), a, *rest, threads=threads)
 
 
 def _merge_tree(parts: list) -> WeightStatistics:
@@ -236,7 +237,7 @@ def _stream(record: Record, plan: BatchPlan, processing: Processing, bases: dict
                     done(r)
         else:
             for task in tasks:
-                done(_reduce(task))
+                done(_reduce(task, threads=None))
     finally:
         _RECORD = None
     return out
