@@ -673,6 +673,37 @@ def test_coarse_dac_is_refused_with_strict(tmp_path, capsys):
     assert "quantised to a step of 0.01 N" in line and "--strict" in line and not out.exists()
     assert main(["identify", str(path), "--json", str(out), "--quiet"]) == 0
     assert "rounding noise" in capsys.readouterr().err
+    # written with the rounding noise in the band, the mean untouched
+    res = json.loads(out.read_text())
+    assert res["method"]["rounding_step"] == pytest.approx(0.01)
+    from lpvff.identification.identify import identify
+    from lpvff.identification.rounding import with_rounding_noise
+
+    cols = _rigid_record(q=0.01)
+    plain = identify(cols["t"], cols["u"], cols["y"], cols["rho"])
+    wide = with_rounding_noise(plain, cols["t"], cols["y"], None, 0.01)
+    rho = np.asarray(res["rho"])
+    m, sd = plain.theta("acceleration", rho, return_std=True)
+    _, sd_wide = wide.theta("acceleration", rho, return_std=True)
+    np.testing.assert_allclose(res["theta"]["acceleration"], m, rtol=1e-9)
+    np.testing.assert_allclose(res["theta_std"]["acceleration"], sd_wide, rtol=1e-9)
+    assert np.all(sd_wide > sd)
+
+
+def test_a_record_without_a_coarse_dac_keeps_the_posterior_band(tmp_path):
+    path, out = tmp_path / "fine.npz", tmp_path / "m.json"
+    save_record(path, _rigid_record())
+    assert main(["identify", str(path), "--json", str(out), "--quiet"]) == 0
+    assert json.loads(out.read_text())["method"]["rounding_step"] is None
+
+
+def test_a_coarse_dac_with_the_increments_noise_model_is_warned_that_the_band_is_too_narrow(tmp_path, capsys):
+    path, out = tmp_path / "q.npz", tmp_path / "m.json"
+    save_record(path, _rigid_record(q=0.01))
+    assert main(["identify", str(path), "--json", str(out), "--quiet", "--noise-model", "increments"]) == 0
+    err = capsys.readouterr().err
+    assert "the band leaves the DAC's rounding noise out (its noise model is not 'w')" in err
+    assert json.loads(out.read_text())["method"]["rounding_step"] is None
 
 
 def test_identify_workers_zero_is_one_line(data_file, capsys):

@@ -31,7 +31,7 @@ from lpvff.data.io import (Record, StagedFiles, check_json_depth, check_output_p
 from lpvff.errors import DataError, LpvffError
 from lpvff.data.faults import screen
 from lpvff.identification.batches import batch_plan, identify_in_batches, identify_record, record_steps
-from lpvff.identification.identify import IdentifyOptions
+from lpvff.identification.identify import IdentifyOptions, to_json
 from lpvff.model.spec import ModelSpec, Reference, load_model
 from lpvff.cli.progress import Progress
 from lpvff.signals import lowpass
@@ -270,6 +270,20 @@ def _warn(prog: str, message: str) -> None:
     print(f"{prog}: warning: {' '.join(message.split())}", file=sys.stderr)
 
 
+def _with_rounding(ident, record, plan, q: float):
+    """The identification with a coarse DAC's rounding noise in its band, where the fit allows it
+    (in memory, noise model w, scalable solver); otherwise as it is, with a warning that says so."""
+    from lpvff.identification.rounding import with_rounding_noise
+
+    why = ("it was fitted in batches" if plan is not None else
+           "its noise model is not 'w'" if ident.processing.noise_model != "w" else
+           "the exact solver has no weight space" if not ident.estimator.all_weights_ else None)
+    if why is not None:
+        _warn("identify", f"the band leaves the DAC's rounding noise out ({why}): it is too narrow")
+        return ident
+    return with_rounding_noise(ident, record.t, record.y, record.experiment, q)
+
+
 def cmd_identify(args) -> int:
     outputs = _Outputs(inputs=[args.data, args.model])
     json_path = outputs.declare("--json", args.json)
@@ -304,12 +318,15 @@ def cmd_identify(args) -> int:
                 f"read; {len(spec.columns)} parameters)", total=plan.steps) as step:
             ident, result, faults = identify_in_batches(record, plan, client=client, progress=step)
     progress.done()
-    result = {**result, "faults": faults.as_dict()}
-    _check_sign(args.data, spec, result)
     coarse = [f for f in faults.of("quantisation", "u") if f.action == "warned"]
     if args.strict and coarse:
-        raise LpvffError(f"{coarse[0].message}; its rounding noise is not in the noise model, so the band "
-                         "would not be honest; nothing written (--strict)")
+        raise LpvffError(f"{coarse[0].message}; nothing written (--strict: the band takes the rounding for white "
+                         "noise, which it is not where u changes by less than a step from sample to sample)")
+    if coarse:
+        ident = _with_rounding(ident, record, plan, coarse[0].size)
+        result = to_json(ident, n=record.n)
+    result = {**result, "faults": faults.as_dict()}
+    _check_sign(args.data, spec, result)
     quality = result["fit_quality"]
     if args.strict and not quality["describes_data"]:
         raise LpvffError(f"{args.data}: the model does not describe the data (normalised residual "

@@ -676,8 +676,8 @@ def _quantisation(record: Record, findings: list[Finding], steps: dict) -> None:
                 "quantisation", "u", (), "warned" if coarse else "noted",
                 f"{src}column 'u' is quantised to a step of {q:.3g} N (a DAC, {bits:.1f} bits over "
                 f"the range used): rounding noise {rms:.2g} N rms"
-                + ("; force terms no larger than that (the snap term?) may not be identifiable, and "
-                   "the posterior band leaves the rounding noise out, so it is too narrow (--strict "
+                + ("; force terms no larger than that (the snap term?) may not be identifiable: identify "
+                   "puts the rounding noise into the band (as white noise of variance q^2/12; --strict "
                    "refuses such a record)" if coarse else "; its flat peaks are not taken for saturation"), q))
         else:
             findings.append(Finding(

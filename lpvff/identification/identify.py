@@ -196,6 +196,7 @@ class Identification:
     w: np.ndarray = field(repr=False)            # (filtered) w at the fitted samples
     regressors: dict = field(repr=False)         # (filtered) regressors at the fitted samples
     position_range: tuple | None = None          # range of y of the "over": "y" terms
+    rounding_step: float | None = None           # DAC step whose rounding noise is in the band (rounding.py)
 
     @property
     def posterior(self):
@@ -267,6 +268,9 @@ class Identification:
                  *([f"  in batches: {p.batches} batches of whole experiments, {p.passes} pass(es) over the record; "
                     f"hyperparameters started from a pilot of {p.pilot_experiments} experiments, on whose rows the "
                     "fit's check below is computed; the length scale plugged in"] if p.batches else []),
+                 *([f"  band: with the rounding noise of a DAC step of {self.rounding_step:.3g} N (white, "
+                    f"variance q^2/12, through the integral and the filter: rounding.with_rounding_noise)"]
+                   if self.rounding_step else []),
                  f"  solver {est.solver}; log marginal likelihood {est.log_marginal_likelihood_physical():.8g} nats",
                  "  hyperparameters:"]
         lines += [f"    {k:30s} {v:.6g}" for k, v in est.hyperparameters().items()]
@@ -1007,7 +1011,7 @@ def to_json(ident: Identification, n: int | None = None) -> dict:
         "log_marginal_likelihood": est.log_marginal_likelihood_physical(),
         "solver": est.solver,
         "n": int(n if n is not None else ident.processing.sample_index.size),
-        "method": ident.processing.to_dict(),
+        "method": {**ident.processing.to_dict(), "rounding_step": ident.rounding_step},
         "fit_quality": fit_quality(ident),
     })
     # bounded cost: the basis is capped (256 functions per dimension, 4096 for a tensor basis, 256 for a
