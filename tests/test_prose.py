@@ -136,6 +136,8 @@ ALLOWED: dict[str, dict[str, str]] = {
         "10 %": "issue 6's target for theta_3 at 1e-6 m, drawn in the figure",
         "3 Hz": "the fixed low-pass of lpvff.identification.iv's instruments, a setting",
         "0.15 m": "the identification experiment's step, a setting (IdentificationExperiment.waypoints)",
+        "1 mN": "a DAC step the coarse-DAC section sets (0.1, 1 and 10 mN)",
+        "10 mN": "a DAC step the coarse-DAC section sets (0.1, 1 and 10 mN)",
     },
     "08_your_axis": {
         "50 ms": "setting: the window (the first 50 samples at 1 ms) over which the cell looks for motion",

@@ -71,6 +71,22 @@ def test_band_of_white_rounding_noise_is_its_monte_carlo_spread(records):
     np.testing.assert_allclose(predicted, spread, rtol=0.15)     # 400 draws: about 4 % sampling error
 
 
+def test_the_two_ways_of_the_gram_agree(records):
+    """H^T (M M^T) H on the fitted rows' unit vectors equals (M^T H)^T (M^T H) on the columns."""
+    from lpvff.identification import rounding
+    from lpvff.identification.identify import fitted_parts
+
+    d = records
+    ident = identify(d.t, d.u[0], d.y[0], d.r)
+    parts, _ = fitted_parts(d.t, d.y[0], None)
+    ests = rounding._carrying(ident)
+    args = (ests, rounding._rows(ident, parts), d.t, parts, ident.cutoff, 2, 4)
+    by_rows, by_columns = rounding._grams(*args, path="rows"), rounding._grams(*args, path="columns")
+    assert len(ests) >= 2                     # the estimator and the mixture's components
+    for a, b in zip(by_rows, by_columns):
+        np.testing.assert_allclose(a, b, rtol=1e-9, atol=1e-12 * np.abs(b).max())
+
+
 def test_rounding_noise_leaves_the_mean_and_widens_the_band(records):
     d = records
     ident = identify(d.t, d.u[0], d.y[0], d.r)

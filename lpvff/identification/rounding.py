@@ -93,22 +93,45 @@ def chain_adjoint(t, Z, cutoff: float | None, n: int, order: int = 4) -> np.ndar
     return integral_adjoint(t, Z, n)
 
 
-def _weight_sandwich(est, rows_of, t, parts, cutoff, n, order) -> np.ndarray:
-    """``A (M^T H)^T (M^T H) A^T`` of one fitted estimator (normalised units), without ``q^2 / 12``."""
-    if not est.all_weights_:
-        raise LpvffError("the rounding noise is added to weight-space fits only (solver 'scalable')")
-    H = est._features()
-    G = np.zeros((H.shape[1], H.shape[1]))
+def _grams(ests, rows_of, t, parts, cutoff, n, order, path: str = "auto") -> list:
+    """``(M^T H)^T (M^T H) = H^T (M M^T) H`` of each estimator of ``ests`` (normalised features),
+    summed over the experiments.  An experiment with fewer fitted rows than the estimators have
+    columns gets ``M M^T`` (fitted rows x fitted rows, by the adjoint on the unit vectors of its rows;
+    experiments of the same length and rows share it), a longer one ``M^T H`` on all the
+    estimators' columns at once (``path`` "rows" or "columns" forces one way, for the tests)."""
+    for est in ests:
+        if not est.all_weights_:
+            raise LpvffError("the rounding noise is added to weight-space fits only (solver 'scalable')")
+    Hs = [est._features() for est in ests]
+    H = np.hstack(Hs)
+    P = H.shape[1]
+    blocks, c0 = [], 0
+    for h in Hs:
+        blocks.append(slice(c0, c0 + h.shape[1]))
+        c0 += h.shape[1]
+    grams = [np.zeros((b.stop - b.start, b.stop - b.start)) for b in blocks]
+    last_key, K = None, None
     for s, (rows, keep) in zip(parts, rows_of):
         if rows.size == 0:
             continue
-        Z = np.zeros((s.stop - s.start, H.shape[1]))
-        Z[keep] = H[rows]
-        Y = chain_adjoint(t[s], Z, cutoff, n, order)
-        G += Y.T @ Y
-    _, sn2 = est._unpack(est._theta())
-    A = est.weight_cov_ / sn2
-    return A @ G @ A.T
+        m = s.stop - s.start
+        if path == "rows" or (path == "auto" and keep.size <= P):
+            key = (m, signals.sample_time(t[s]), keep.tobytes())
+            if key != last_key:
+                E = np.zeros((m, keep.size))
+                E[keep, np.arange(keep.size)] = 1.0
+                Y = chain_adjoint(t[s], E, cutoff, n, order)
+                last_key, K = key, Y.T @ Y
+            for g, b in zip(grams, blocks):
+                Hb = H[rows, b]
+                g += Hb.T @ K @ Hb
+        else:
+            Z = np.zeros((m, P))
+            Z[keep] = H[rows]
+            Y = chain_adjoint(t[s], Z, cutoff, n, order)
+            for g, b in zip(grams, blocks):
+                g += Y[:, b].T @ Y[:, b]
+    return grams
 
 
 def _rows(ident: Identification, parts):
@@ -121,9 +144,18 @@ def _rows(ident: Identification, parts):
     return out
 
 
+def _carrying(ident: Identification) -> list:
+    """The estimators whose band the identification reports: its estimator, and the components of its
+    length-scale mixture that carry weight."""
+    if ident.mixture is None:
+        return [ident.estimator]
+    return [ident.estimator] + [c for _, c in ident.mixture._active()]
+
+
 def rounding_covariance(ident: Identification, t, y, experiment, q: float, order: int | None = None) -> list:
-    """The weights' covariance that rounding noise of step ``q`` adds, per component of the posterior
-    (one estimator, or each of a length-scale mixture), in the estimator's normalised units."""
+    """The weights' covariance that rounding noise of step ``q`` adds, ``(q^2 / 12) A (M^T H)^T (M^T H)
+    A^T``, for each estimator the band comes from (the identification's estimator, then the
+    length-scale mixture's components that carry weight), in the estimators' normalised units."""
     p = ident.processing
     if p.noise_model != "w":
         raise LpvffError("the rounding noise is added for the noise model 'w' only")
@@ -136,32 +168,31 @@ def rounding_covariance(ident: Identification, t, y, experiment, q: float, order
     if sum(r.size for r, _ in rows_of) != p.sample_index.size:
         raise LpvffError("the record does not match the identification's fitted rows")
     cutoff = p.cutoff_hz if p.method == "lowpass" else None
-    n = ident.spec.integrations
-    comps = ident.mixture.components if ident.mixture is not None else [ident.estimator]
+    ests = _carrying(ident)
     out = []
-    for est in comps:
-        out.append(q**2 / 12 / est.w_scale_**2 * _weight_sandwich(est, rows_of, t, parts, cutoff, n, order))
+    for est, G in zip(ests, _grams(ests, rows_of, t, parts, cutoff, ident.spec.integrations, order)):
+        _, sn2 = est._unpack(est._theta())
+        A = est.weight_cov_ / sn2                  # the posterior mean's weights: a = A H^T w
+        out.append(q**2 / 12 / est.w_scale_**2 * (A @ G @ A.T))
     return out
 
 
 def with_rounding_noise(ident: Identification, t, y, experiment, q: float, order: int | None = None) -> Identification:
-    """The identification with the rounding noise of a DAC of step ``q`` in its band: every
-    posterior component's weight covariance widened by :func:`rounding_covariance` (the mean is
-    unchanged), and ``rounding_step`` set to ``q``."""
+    """The identification with the rounding noise of a DAC of step ``q`` in its band: the weight
+    covariance of each estimator the band comes from widened by :func:`rounding_covariance` (the
+    mean is unchanged), and ``rounding_step`` set to ``q``.  ``t, y, experiment`` are the record the
+    identification was fitted to (its experiments and their splits are found again from them)."""
     if not q > 0:
         raise LpvffError(f"the DAC step must be positive, got {q}")
     extra = rounding_covariance(ident, t, y, experiment, q, order)
-
-    def widened(est, add):
+    widened = {}
+    for est, add in zip(_carrying(ident), extra):
         out = copy.copy(est)
         out.weight_cov_ = est.weight_cov_ + add
-        return out
-
+        widened[id(est)] = out
     if ident.mixture is None:
-        return dataclasses.replace(ident, estimator=widened(ident.estimator, extra[0]), rounding_step=float(q))
-    comps = [widened(c, a) for c, a in zip(ident.mixture.components, extra)]
-    # the plugged-in estimator is widened as its component of the same length scale would be
-    est = widened(ident.estimator, rounding_covariance(
-        dataclasses.replace(ident, mixture=None), t, y, experiment, q, order)[0])
-    return dataclasses.replace(ident, estimator=est, mixture=dataclasses.replace(ident.mixture, components=comps),
+        return dataclasses.replace(ident, estimator=widened[id(ident.estimator)], rounding_step=float(q))
+    comps = [widened.get(id(c), c) for c in ident.mixture.components]
+    return dataclasses.replace(ident, estimator=widened[id(ident.estimator)],
+                               mixture=dataclasses.replace(ident.mixture, components=comps),
                                rounding_step=float(q))
