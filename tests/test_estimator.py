@@ -192,3 +192,17 @@ def test_same_basis_compares_arrays_and_parts():
     t = TensorHilbertBasis((0.0, 0.0), (1.0, 1.0), np.array([[1, 1], [1, 2]]))
     t2 = TensorHilbertBasis((0.0, 0.0), (1.0, 1.0), np.array([[1, 1], [2, 1]]))
     assert _same_basis(SumBasis((t,)), SumBasis((t,))) and not _same_basis(SumBasis((t,)), SumBasis((t2,)))
+
+
+def test_linear_smoother_gives_the_posterior_mean():
+    """a = A H^T w (normalised) is the weight posterior's mean (computed by the estimator from the QR
+    statistics, not from H); a function-space fit has no such smoother."""
+    rho, reg, w, _ = problem()
+    est = KernelEstimator(kernels(), noise_variance=1e-2, solver="scalable", optimize=False,
+                          accuracy=3.0).fit(rho, reg, w)
+    H, A = est.linear_smoother()
+    a = A @ H.T @ (w / est.w_scale_)
+    np.testing.assert_allclose(a, est.weight_mean_, rtol=1e-8, atol=1e-10 * np.abs(est.weight_mean_).max())
+    exact = KernelEstimator(kernels(), noise_variance=1e-2, solver="exact", optimize=False).fit(rho, reg, w)
+    with pytest.raises(ValueError, match="weight space"):
+        exact.linear_smoother()

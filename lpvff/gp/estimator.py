@@ -1047,6 +1047,17 @@ class KernelEstimator:
         F = np.ones((rho_star.shape[0], 1)) if b.basis is None else b.basis(rho_star)
         return F @ a[b.columns] * self.w_scale_ / b.scale
 
+    def linear_smoother(self) -> tuple:
+        """``(H, A)`` with the posterior mean of the weights ``a = A H^T w`` (normalised units: ``w``
+        over ``w_scale_``, the features of :meth:`feature_matrix` over each term's scale): ``H`` the
+        normalised features at the fitted samples (operated, if any), ``A`` the weights' posterior
+        covariance over the noise variance.  What another noise in ``w`` does to the estimate
+        (:mod:`lpvff.identification.rounding`).  Weight-space fits only."""
+        if not self.all_weights_:
+            raise ValueError("a linear smoother in weight space needs solver='scalable' (or constant kernels)")
+        _, sn2 = self._unpack(self._theta())
+        return (self.H_ if self.H_ is not None else self._features()), self.weight_cov_ / sn2
+
     def predict_data(self) -> np.ndarray:
         """Fitted normalised w at the data points."""
         if self.H_ is None:
@@ -1156,6 +1167,11 @@ class LengthScaleMixture:
 
     def _active(self):
         return [(wk, c) for wk, c in zip(self.weights, self.components) if wk > 1e-12]
+
+    @property
+    def active_components(self) -> list:
+        """The components that carry weight (the others do not enter the mixture's mean and band)."""
+        return [c for _, c in self._active()]
 
     @limits_blas
     def predict(self, name: str, rho_star, derivative: int = 0, return_std: bool = False):

@@ -11,7 +11,8 @@ weights over the noise variance, ``H`` the features), so the rounding moves the 
 
     (q^2 / 12) A (M^T H)^T (M^T H) A^T,
 
-which :func:`with_rounding_noise` adds to every component of the posterior. ``M^T H`` is computed by
+which :func:`with_rounding_noise` adds to the estimators the band comes from (the fit, and the
+components of a length-scale mixture that carry weight). ``M^T H`` is computed by
 the chain's adjoint, experiment by experiment, on the columns of ``H``: the rows scattered back, the
 low-pass applied again (a zero-phase filter is symmetric; it differs from its transpose only within
 the filter's reach of an experiment's ends, which identify does not fit), and the integral's
@@ -69,9 +70,9 @@ def _less_first(Z: np.ndarray) -> np.ndarray:
 
 def integral_adjoint(t, Z, n: int) -> np.ndarray:
     """The transpose of the n-fold integral of :func:`lpvff.model.spec.nfold_integral` (no held steps)
-    on the columns of ``Z``: trapezoids with the Euler-Maclaurin end correction,
-    ``w1 = T u - c (g - g_0)`` and ``w2 = T w1' - c (u - u_0)`` with ``w1' = T u - c (g - g_0)``,
-    ``g`` the gradient of ``u`` and ``c = Ts^2 / 12``."""
+    on the columns of ``Z``. That integral is trapezoids ``T`` with the Euler-Maclaurin end
+    correction: ``T u - c (g - g_0)`` for n = 1 and ``T (T u - c (g - g_0)) - c (u - u_0)`` for
+    n = 2, with ``g`` the gradient of ``u`` and ``c = Ts^2 / 12``."""
     Ts = signals.sample_time(t)
     c = Ts**2 / 12
     Z = np.asarray(Z, dtype=float)
@@ -102,7 +103,7 @@ def _grams(ests, rows_of, t, parts, cutoff, n, order, path: str = "auto") -> lis
     for est in ests:
         if not est.all_weights_:
             raise LpvffError("the rounding noise is added to weight-space fits only (solver 'scalable')")
-    Hs = [est._features() for est in ests]
+    Hs = [est.linear_smoother()[0] for est in ests]
     H = np.hstack(Hs)
     P = H.shape[1]
     blocks, c0 = [], 0
@@ -149,7 +150,7 @@ def _carrying(ident: Identification) -> list:
     length-scale mixture that carry weight."""
     if ident.mixture is None:
         return [ident.estimator]
-    return [ident.estimator] + [c for _, c in ident.mixture._active()]
+    return [ident.estimator] + ident.mixture.active_components
 
 
 def rounding_covariance(ident: Identification, t, y, experiment, q: float, order: int | None = None) -> list:
@@ -171,8 +172,7 @@ def rounding_covariance(ident: Identification, t, y, experiment, q: float, order
     ests = _carrying(ident)
     out = []
     for est, G in zip(ests, _grams(ests, rows_of, t, parts, cutoff, ident.spec.integrations, order)):
-        _, sn2 = est._unpack(est._theta())
-        A = est.weight_cov_ / sn2                  # the posterior mean's weights: a = A H^T w
+        _, A = est.linear_smoother()               # the posterior mean's weights: a = A H^T w
         out.append(q**2 / 12 / est.w_scale_**2 * (A @ G @ A.T))
     return out
 
