@@ -683,12 +683,15 @@ def prepare_experiments(spec: ModelSpec, t, y, w, parts, cutoff: float, opts: "I
             keep = np.arange(spec.integrations, n_e) if increments else np.arange(n_e)
             wf = ws
         else:
-            dev = signals.lowpass(ts, ys - o, cutoff, order)
+            # y and w filtered in one call, as the two columns of a matrix (each as it would be alone,
+            # to the bit; one call per experiment instead of two: a record split at thousands of
+            # rests is thousands of short experiments)
+            both = signals.lowpass(ts, np.column_stack((ys - o, ws)), cutoff, order)
+            dev, wf = both[:, 0], both[:, 1]
             positions.append(dev + o)
             reg = model_regressors(spec, ts, dev + o, smooth=dev + o, origin=o)
             reg = {c: (signals.lowpass(ts, v, cutoff, order) if spec.term(_term_of(spec, c)).order is None else v)
                    for c, v in reg.items()}
-            wf = signals.lowpass(ts, ws, cutoff, order)
             q = max(1, int(round(spacing * max(1, int(np.floor(1 / (2 * cutoff * Ts))))))) if decimate else 1
             # drop the filter's edge transients, where filtering does not commute with the integral and
             # the derivative of the regressors (a record that starts and ends at rest loses nothing)
