@@ -675,7 +675,7 @@ def test_coarse_dac_is_refused_with_strict(tmp_path, capsys):
     assert "rounding noise" in capsys.readouterr().err
     # written with the rounding noise in the band, the mean untouched
     res = json.loads(out.read_text())
-    assert res["method"]["rounding_step"] == pytest.approx(0.01)
+    assert res["method"]["rounding_step"] == 0.01                  # the step found, to 12 digits
     from lpvff.identification.identify import identify
     from lpvff.identification.rounding import with_rounding_noise
 
@@ -702,7 +702,9 @@ def test_a_coarse_dac_with_the_increments_noise_model_is_warned_that_the_band_is
     save_record(path, _rigid_record(q=0.01))
     assert main(["identify", str(path), "--json", str(out), "--quiet", "--noise-model", "increments"]) == 0
     err = capsys.readouterr().err
-    assert "the band leaves the DAC's rounding noise out (its noise model is not 'w')" in err
+    line = next(ln for ln in err.splitlines() if "rounding noise out" in ln)
+    assert line.startswith("lpvff identify: warning: ") and str(path) in line
+    assert "the band leaves the DAC's rounding noise out (its noise model is not 'w')" in line
     assert json.loads(out.read_text())["method"]["rounding_step"] is None
 
 

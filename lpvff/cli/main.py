@@ -270,7 +270,7 @@ def _warn(prog: str, message: str) -> None:
     print(f"{prog}: warning: {' '.join(message.split())}", file=sys.stderr)
 
 
-def _with_rounding(ident, record, plan, q: float):
+def _with_rounding(ident, record, plan, q: float, source: str):
     """The identification with a coarse DAC's rounding noise in its band, where the fit allows it
     (in memory, noise model w, scalable solver); otherwise as it is, with a warning that says so."""
     from lpvff.identification.rounding import with_rounding_noise
@@ -279,7 +279,7 @@ def _with_rounding(ident, record, plan, q: float):
            "its noise model is not 'w'" if ident.processing.noise_model != "w" else
            "the exact solver has no weight space" if not ident.estimator.all_weights_ else None)
     if why is not None:
-        _warn("identify", f"the band leaves the DAC's rounding noise out ({why}): it is too narrow")
+        _warn("lpvff identify", f"{source}: the band leaves the DAC's rounding noise out ({why}): it is too narrow")
         return ident
     return with_rounding_noise(ident, record.t, record.y, record.experiment, q)
 
@@ -323,7 +323,7 @@ def cmd_identify(args) -> int:
         raise LpvffError(f"{coarse[0].message}; nothing written (--strict: the band takes the rounding for white "
                          "noise, which it is not where u changes by less than a step from sample to sample)")
     if coarse:
-        ident = _with_rounding(ident, record, plan, coarse[0].size)
+        ident = _with_rounding(ident, record, plan, float(f"{coarse[0].size:.12g}"), args.data)   # 0.001, not 0.000999..
         result = to_json(ident, n=record.n)
     result = {**result, "faults": faults.as_dict()}
     _check_sign(args.data, spec, result)
