@@ -57,11 +57,14 @@ def reduce_on(client, rho, regressors: dict, w, bases: dict, chunk: int = 4096,
     per = 1 << max(0, math.ceil(math.log2(max(1.0, chunks / want))))
     size = per * chunk
     edges = list(range(0, n, size)) + [n]
-    futures = []
+    futures, held = [], []
     for a, b in zip(edges[:-1], edges[1:]):
+        # hash=False: a key of its own (the same rows scattered again, as the length-scale grid does,
+        # would share the key of an earlier scatter whose release then drops them under this task)
         data = client.scatter([np.ascontiguousarray(rho[a:b]),
                                {k: np.ascontiguousarray(v[a:b]) for k, v in regressors.items()},
-                               np.ascontiguousarray(w[a:b])])
+                               np.ascontiguousarray(w[a:b])], hash=False)
+        held.append(data)                   # held until the result is in
         futures.append((b - a == size, client.submit(_part, *data, bases, chunk, pure=False)))
     levels: list = []
     for whole, f in futures:

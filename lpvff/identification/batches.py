@@ -221,11 +221,12 @@ def _stream(record: Record, plan: BatchPlan, processing: Processing, bases: dict
         window = 2 * max(1, len(client.scheduler_info().get("workers", {})))
         pending: list = []
         for a, b in plan.batches:
-            rows = client.scatter(_read(record, a, b))      # sent once, not inside the task graph
-            pending.append(client.submit(_reduce_rows, rows, a, *rest, pure=False))
+            # sent once, not inside the task graph; a key of its own (hash=False), held with its task
+            rows = client.scatter(_read(record, a, b), hash=False)
+            pending.append((rows, client.submit(_reduce_rows, rows, a, *rest, pure=False)))
             if len(pending) >= window:
-                done(pending.pop(0).result())
-        for f in pending:
+                done(pending.pop(0)[1].result())
+        for _, f in pending:
             done(f.result())
         return out
     tasks = [((a, b), *rest) for a, b in plan.batches]
