@@ -41,7 +41,6 @@ well posed without costing accuracy (see the tests).
 from __future__ import annotations
 
 import dataclasses
-import os
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -53,7 +52,7 @@ from lpvff.gp.basis import ConstantBasis, HilbertBasis, SumBasis, TensorHilbertB
 from lpvff.errors import SolverError
 from lpvff.gp.functions import ParameterFunction
 from lpvff.gp.kernels import ConstantKernel, Kernel, SquaredExponential, SumKernel, TrigKernel
-from lpvff.gp.threads import limited_blas, limits_blas
+from lpvff.gp.threads import available_cores, limited_blas, limits_blas
 
 EXACT_MAX_N = 20000
 """Largest record the exact solver accepts (its Gram matrix alone is 8 N^2 bytes)."""
@@ -78,11 +77,7 @@ def reduce_threads() -> int:
     under :func:`~lpvff.gp.threads.limited_blas`, so the threads, not BLAS, use the cores)."""
     if REDUCE_THREADS is not None:
         return max(1, int(REDUCE_THREADS))
-    try:
-        cores = len(os.sched_getaffinity(0))
-    except AttributeError:            # not Linux
-        cores = os.cpu_count() or 1
-    return max(1, min(cores, MAX_REDUCE_THREADS))
+    return max(1, min(available_cores(), MAX_REDUCE_THREADS))
 
 
 REDUCER = None

@@ -23,7 +23,7 @@ from contextlib import contextmanager
 
 from threadpoolctl import ThreadpoolController
 
-__all__ = ["limited_blas", "limits_blas", "blas_limit", "DEFAULT_THREADS", "LIMIT_ENV"]
+__all__ = ["limited_blas", "limits_blas", "blas_limit", "available_cores", "DEFAULT_THREADS", "LIMIT_ENV"]
 
 DEFAULT_THREADS = 1
 LIMIT_ENV = "LPVFF_BLAS_THREADS"
@@ -40,6 +40,14 @@ def blas_limit() -> int | None:
             raise ValueError(f"{LIMIT_ENV}={value!r} is not a whole number of threads") from None
         return None if n <= 0 else n
     return DEFAULT_THREADS
+
+
+def available_cores() -> int:
+    """The cores this process may run on (its CPU affinity where the system has one)."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:            # not Linux
+        return os.cpu_count() or 1
 
 
 _state = threading.local()        # the limit in force in this thread's outermost limited block

@@ -35,7 +35,6 @@ excitation) is computed with the final model on the pilot's rows, not on every r
 from __future__ import annotations
 
 import multiprocessing
-import os
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -44,7 +43,7 @@ from lpvff.data.faults import FaultReport, Finding, screen
 from lpvff.data.io import Record, release
 from lpvff.gp.estimator import KernelEstimator, WeightStatistics, basis_for
 from lpvff.gp.kernels import ConstantKernel
-from lpvff.gp.threads import limited_blas
+from lpvff.gp.threads import available_cores, limited_blas
 from lpvff.model.spec import ModelSpec, force_integral
 from lpvff.identification.identify import (MAX_NUISANCE, Identification, IdentifyOptions, Processing, rho_range_of,
                                            fitted_parts, identify, prepare_experiments, progress_steps,
@@ -196,11 +195,7 @@ def _merge_tree(parts: list) -> WeightStatistics:
 def _processes(requested: int | None, batches: int) -> int:
     if requested is not None:
         return max(1, min(int(requested), batches))
-    try:
-        cores = len(os.sched_getaffinity(0))
-    except AttributeError:            # not Linux
-        cores = os.cpu_count() or 1
-    return max(1, min(cores, MAX_PROCESSES, batches))
+    return max(1, min(available_cores(), MAX_PROCESSES, batches))
 
 
 def _stream(record: Record, plan: BatchPlan, processing: Processing, bases: dict, processes: int, progress,
